@@ -1,0 +1,147 @@
+"""The ``hems`` command line: thin wrappers that parse, call a study, and print.
+
+User mistakes (bad configuration, bad weather file, bad option) end with one message on
+stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from resilient_hems.config import ConfigError, load_config, to_toml
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
+config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
+app.add_typer(config_app, name="config")
+out_console = Console()
+err_console = Console(stderr=True)
+
+
+class UserError(Exception):
+    """A mistake in the user's input: reported in one line, exit code 2."""
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    from resilient_hems.weather import WeatherError
+
+    try:
+        yield
+    except (ConfigError, WeatherError, UserError) as err:
+        err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+        raise typer.Exit(2) from None
+
+
+@contextmanager
+def progress_bars() -> Iterator[Callable[[str, int], Callable[[int, int], None]]]:
+    with Progress(
+        TextColumn("{task.description:>16}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=False,
+    ) as bars:
+
+        def factory(name: str, total: int) -> Callable[[int, int], None]:
+            task = bars.add_task(name, total=total)
+            return lambda k, n: bars.update(task, completed=k)
+
+        yield factory
+
+
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", "-c", help="scenario TOML (default: the paper's)")
+]
+
+
+@config_app.command("show")
+def config_show(config: ConfigOpt = None) -> None:
+    """Print the scenario (default: the paper's base case) as TOML."""
+    with user_errors():
+        sys.stdout.write(to_toml(load_config(config)))
+
+
+def print_table(summary: dict[str, Any]) -> None:
+    from resilient_hems.studies.reproduce import PAPER_TABLE
+
+    table = Table(title="Irma week, system A: ours (paper Table I)")
+    for col in ("run", "fridge violation h/day", "(paper)", "fridge not served h/day",
+                "secondary not served %", "(paper)", "fallbacks", "solve median / p95 [ms]"):
+        table.add_column(col, justify="right")
+    for name, m in summary.items():
+        if name == "paper":
+            continue
+        paper = PAPER_TABLE.get(name, {})
+        st = m["solve_time_s"]
+        table.add_row(
+            name,
+            f"{m['fridge_violation_h_per_day']:.4f}",
+            f"{paper['fridge_violation_h_per_day']:.4f}" if paper else "",
+            f"{m['fridge_not_served_h_per_day']:.3f}",
+            f"{m['secondary_not_served_pct']:.2f}",
+            f"{paper['secondary_not_served_pct']:.2f}" if paper else "",
+            str(m["fallback_steps"]),
+            f"{1e3 * st['median']:.1f} / {1e3 * st['p95']:.1f}" if st["max"] else "",
+        )
+    out_console.print(table)
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option(help="results folder")] = Path("results/reproduce"),
+    config: ConfigOpt = None,
+) -> None:
+    """Run the paper's Irma week with both controllers; print the table, write results."""
+    from resilient_hems.studies.reproduce import reproduce as run
+
+    with user_errors():
+        cfg = load_config(config)
+        t0 = time.perf_counter()
+        with progress_bars() as bars:
+            summary = run(cfg, out, progress=bars)
+        print_table(summary)
+        out_console.print(
+            f"wrote {out}/ (summary.json, timeseries_*.csv, fig*.png) "
+            f"in {time.perf_counter() - t0:.1f} s"
+        )
+
+
+@app.command()
+def simulate(
+    config: ConfigOpt = None,
+    controller: Annotated[str, typer.Option(help="mpc or baseline")] = "mpc",
+    out: Annotated[Path, typer.Option(help="results folder")] = Path("results/simulate"),
+) -> None:
+    """Run one scenario with one controller; write its time series and metrics."""
+    from resilient_hems.control.factory import CONTROLLERS
+    from resilient_hems.studies.reproduce import Variant, reproduce
+
+    with user_errors():
+        if controller not in CONTROLLERS:
+            raise UserError(
+                f"--controller {controller!r} is not known; choose one of {', '.join(CONTROLLERS)}"
+            )
+        cfg = load_config(config)
+        with progress_bars() as bars:
+            summary = reproduce(cfg, out, (Variant(controller, controller, {}),), bars)
+        print_table(summary)
+        out_console.print(f"wrote {out}/")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""Build a controller of a scenario by name: ``baseline`` or ``mpc`` (MILP or DP backend)."""
+
+from __future__ import annotations
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.base import Controller
+from resilient_hems.control.baseline import BaselineController
+from resilient_hems.control.mpc.controller import MPCController
+from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
+from resilient_hems.control.mpc.problem import controller_model
+from resilient_hems.sim.plant import plant_params
+
+CONTROLLERS = ("baseline", "mpc")
+
+
+def make_controller(cfg: ScenarioConfig, kind: str) -> Controller:
+    """A fresh controller (no state carried over from another run)."""
+    baseline = BaselineController(
+        plant=plant_params(cfg), t_low_c=cfg.fridge.t_low_c, t_high_c=cfg.fridge.t_high_c
+    )
+    if kind == "baseline":
+        return baseline
+    if kind != "mpc":
+        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")
+    model = controller_model(cfg)
+    c = cfg.controller
+    if c.solver == "dp":
+        from resilient_hems.control.mpc.dp import solve_dp
+
+        def solve(inp):
+            return solve_dp(model, inp)
+    else:
+        milp = MILPSolver(
+            model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
+                               threads=c.threads)
+        )
+        solve = milp.solve
+    return MPCController(
+        model=model, solve=solve, fallback=baseline, fast_factor=cfg.battery.fast_charge_factor
+    )

@@ -1,0 +1,145 @@
+"""Reproduce the paper's Irma week: both controllers on the base system (size A), the
+results table beside the paper's Table I, every time series, and the figures.
+
+Runs ``baseline`` and ``mpc`` (the default, priority-weighted MPC) plus named variants:
+``mpc_paper`` (the paper's weights exactly) and ``mpc_loss_aware`` (priority weights with
+the inverter and battery losses in the controller model). Each run's time series is
+written as soon as it finishes, so an interrupted reproduction keeps what it computed,
+and a rerun into the same folder reuses finished runs whose configuration matches.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from resilient_hems.config import ScenarioConfig, to_toml
+from resilient_hems.control.factory import make_controller
+from resilient_hems.exogenous import Exogenous, build_exogenous
+from resilient_hems.metrics import run_metrics
+from resilient_hems.results import (
+    inputs_hash,
+    write_atomic,
+    write_json,
+    write_run_header,
+    write_timeseries,
+)
+from resilient_hems.sim.loop import Progress, run_closed_loop
+
+PAPER_TABLE = {
+    "baseline": {"fridge_violation_h_per_day": 7.1250, "secondary_not_served_pct": 57.0},
+    "mpc": {"fridge_violation_h_per_day": 0.0416, "secondary_not_served_pct": 48.63},
+}
+"""Paper, Table I (base system, Irma week)."""
+
+PAPER_SAMPLES_8_DAYS = {"baseline": 342, "mpc": 2}
+"""7.125 and 0.0416 h/day are exactly 342 and 2 ten-minute samples over 8 days."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named run: which controller and which controller-section overrides."""
+
+    name: str
+    controller: str
+    overrides: dict[str, Any]
+
+
+VARIANTS = (
+    Variant("baseline", "baseline", {}),
+    Variant("mpc", "mpc", {}),
+    Variant("mpc_paper", "mpc", {"weights": "paper"}),
+    Variant("mpc_loss_aware", "mpc", {"controller_model": "loss_aware"}),
+)
+
+ProgressFactory = Callable[[str, int], Progress]
+
+
+def run_variant(
+    cfg: ScenarioConfig,
+    variant: Variant,
+    exo: Exogenous,
+    out: Path | None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Run one variant (or reuse its finished result in ``out``) and return its metrics."""
+    vcfg = cfg.updated(controller=variant.overrides) if variant.overrides else cfg
+    marker = None if out is None else out / f"metrics_{variant.name}.json"
+    if marker is not None and marker.exists():
+        done = json.loads(marker.read_text())
+        if done.get("config_toml") == to_toml(vcfg):
+            if progress is not None:
+                progress(exo.n_steps, exo.n_steps)
+            return done["metrics"]
+    ts = run_closed_loop(vcfg, make_controller(vcfg, variant.controller), exo, progress)
+    sim = vcfg.simulation
+    metrics = run_metrics(ts, sim.step_s, vcfg.fridge.t_low_c, vcfg.fridge.t_high_c)
+    metrics["fridge_violation_h_per_day_over_8_days"] = (
+        metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
+    )
+    if out is not None and marker is not None:
+        write_timeseries(out / f"timeseries_{variant.name}.csv", ts)
+        write_json(marker, {"config_toml": to_toml(vcfg), "metrics": metrics})
+    return metrics
+
+
+def reproduce(
+    cfg: ScenarioConfig,
+    out: Path,
+    variants: tuple[Variant, ...] = VARIANTS,
+    progress: ProgressFactory | None = None,
+) -> dict[str, Any]:
+    """Run every variant, write summary.json and the figures; return the summary."""
+    exo = build_exogenous(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_header(out, cfg, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
+    write_timeseries(out / "inputs.csv", inputs_frame(exo))
+    summary: dict[str, Any] = {}
+    for v in variants:
+        bar = None if progress is None else progress(v.name, exo.n_steps)
+        summary[v.name] = run_variant(cfg, v, exo, out, bar)
+    summary["paper"] = PAPER_TABLE
+    write_json(out / "summary.json", summary)
+    from resilient_hems.report.figures import reproduction_figures
+
+    reproduction_figures(out, cfg, exo, [v.name for v in variants])
+    write_atomic(out / "table.md", results_table(summary))
+    return summary
+
+
+def inputs_frame(exo: Exogenous) -> pd.DataFrame:
+    """The exogenous series of a run, with the weather they came from."""
+    frame = exo.weather[["ghi", "dni", "temp_air", "wind_speed"]].copy()
+    frame["pv_potential_wh"] = exo.pv_wh
+    frame["t_house_c"] = exo.t_house_c
+    frame["secondary_demand_wh"] = exo.secondary_wh
+    return frame
+
+
+def results_table(summary: dict[str, Any]) -> str:
+    """Markdown table of ours beside the paper's Table I."""
+    lines = [
+        "| run | fridge violation h/day (paper) | over 8 days | fridge not served h/day "
+        "| secondary not served % (paper) | fallbacks | solve p95 s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in summary.items():
+        if name == "paper":
+            continue
+        paper = PAPER_TABLE.get(name, {})
+        pv = paper.get("fridge_violation_h_per_day")
+        ps = paper.get("secondary_not_served_pct")
+        lines.append(
+            f"| {name} | {m['fridge_violation_h_per_day']:.4f}"
+            f"{f' ({pv:.4f})' if pv is not None else ''}"
+            f" | {m['fridge_violation_h_per_day_over_8_days']:.4f}"
+            f" | {m['fridge_not_served_h_per_day']:.3f}"
+            f" | {m['secondary_not_served_pct']:.2f}{f' ({ps:.2f})' if ps is not None else ''}"
+            f" | {m['fallback_steps']} | {m['solve_time_s']['p95']:.4f} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,70 @@
+"""Plant invariants under arbitrary commands and inputs (hypothesis)."""
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pytest import approx
+
+from resilient_hems.config import ScenarioConfig, Shortfall
+from resilient_hems.sim.plant import Command, plant_params, plant_step
+
+TOL = 1e-9
+
+commands = st.builds(
+    Command,
+    u_fr=st.integers(0, 1),
+    u_s=st.integers(0, 1),
+    charge=st.integers(0, 1),
+    rate=st.sampled_from([1.0, 2.0]),
+    discharge=st.integers(0, 1),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    cmd=commands,
+    e_bat=st.floats(1080.0, 5400.0),
+    t_fr=st.floats(-5.0, 30.0),
+    pv=st.floats(0.0, 400.0),
+    t_house=st.floats(15.0, 40.0),
+    secondary=st.sampled_from([0.0, 8.0, 43.33, 51.33, 120.0]),
+    rule=st.sampled_from(list(Shortfall)),
+    basis=st.sampled_from(["power_w", "energy_per_step_wh"]),
+)
+def test_plant_step_invariants(cmd, e_bat, t_fr, pv, t_house, secondary, rule, basis):
+    cfg = ScenarioConfig().updated(simulation={"shortfall": rule}, battery={"rate_basis": basis})
+    p = plant_params(cfg)
+    r = plant_step(t_fr, e_bat, cmd, pv, t_house, secondary, p)
+    # battery stays in its bounds
+    assert p.e_lo_wh - TOL <= r.e_bat_wh <= p.e_hi_wh + TOL
+    # charge/discharge within their limits, never both
+    assert 0.0 <= r.charge_wh <= cmd.rate * p.charge_limit_wh + TOL
+    assert 0.0 <= r.discharge_wh <= p.discharge_limit_wh + TOL
+    assert r.charge_wh == 0.0 or r.discharge_wh == 0.0
+    if not cmd.charge and not r.shortfall:
+        assert r.charge_wh == 0.0
+    # energy balance: PV used + discharge = house load + charge; PV used + spilled = PV
+    assert r.pv_used_wh + r.discharge_wh == approx(r.house_load_wh + r.charge_wh, abs=1e-7)
+    assert r.pv_used_wh + r.pv_spilled_wh == approx(pv, abs=1e-9)
+    assert r.pv_spilled_wh >= -TOL
+    # the load is the served loads over the inverter efficiency
+    served = r.fridge_on * p.fridge.energy_on_wh + r.secondary_on * secondary
+    assert r.house_load_wh == approx(served / p.eta_inverter, abs=1e-9)
+    # nothing is served that was not commanded
+    assert r.fridge_on <= cmd.u_fr and r.secondary_on <= cmd.u_s
+    # the battery moves by exactly eta_c charge - discharge / eta_dc
+    assert r.e_bat_wh - e_bat == approx(
+        p.eta_charge * r.charge_wh - r.discharge_wh / p.eta_discharge, abs=1e-9
+    )
+    if rule is Shortfall.BROWNOUT and r.shortfall:
+        assert r.fridge_on == 0 and r.secondary_on == 0
+
+
+def test_brownout_versus_shedding_by_hand():
+    # battery at E_lo + 30 Wh: 0.9 * 30 = 27 Wh available; fridge alone needs 41.67/0.9 = 46.3
+    # with 25 Wh of PV: 52 Wh available -> fridge alone is covered, fridge + 51.33 secondary
+    # (103.3 Wh) is not
+    for rule, expected in ((Shortfall.BROWNOUT, (0, 0)), (Shortfall.SHED_SECONDARY, (1, 0))):
+        p = plant_params(ScenarioConfig().updated(simulation={"shortfall": rule}))
+        r = plant_step(4.5, 1110.0, Command(u_fr=1, u_s=1), 25.0, 29.0, 51.33, p)
+        assert (r.fridge_on, r.secondary_on) == expected
+        assert r.shortfall == 1
