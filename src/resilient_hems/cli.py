@@ -6,6 +6,7 @@ stderr and exit code 2, never a traceback.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -23,7 +24,8 @@ from resilient_hems.config import ConfigError, load_config, to_toml
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
 app.add_typer(config_app, name="config")
-out_console = Console()
+# a pipe or CI log gets 80 columns by default, too narrow for the results table
+out_console = Console(width=max(Console().width, 120))
 err_console = Console(stderr=True)
 
 
@@ -76,8 +78,8 @@ def print_table(summary: dict[str, Any]) -> None:
     from resilient_hems.studies.reproduce import PAPER_TABLE
 
     table = Table(title="Irma week, system A: ours (paper Table I)")
-    for col in ("run", "fridge violation h/day", "(paper)", "fridge not served h/day",
-                "secondary not served %", "(paper)", "fallbacks", "solve median / p95 [ms]"):
+    for col in ("run", "fridge violation h/day", "paper", "fridge not served h/day",
+                "secondary not served %", "paper", "fallbacks", "solve ms p50 / p95"):
         table.add_column(col, justify="right")
     for name, m in summary.items():
         if name == "paper":
@@ -101,6 +103,9 @@ def print_table(summary: dict[str, Any]) -> None:
 def reproduce(
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/reproduce"),
     config: ConfigOpt = None,
+    workers: Annotated[int, typer.Option(min=1, help="runs in parallel")] = min(
+        2, os.cpu_count() or 1
+    ),
 ) -> None:
     """Run the paper's Irma week with both controllers; print the table, write results."""
     from resilient_hems.studies.reproduce import reproduce as run
@@ -109,7 +114,7 @@ def reproduce(
         cfg = load_config(config)
         t0 = time.perf_counter()
         with progress_bars() as bars:
-            summary = run(cfg, out, progress=bars)
+            summary = run(cfg, out, progress=bars, workers=workers)
         print_table(summary)
         out_console.print(
             f"wrote {out}/ (summary.json, timeseries_*.csv, fig*.png) "

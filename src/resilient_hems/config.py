@@ -226,11 +226,13 @@ class ControllerConfig(_Section):
     controller_model: Literal["paper", "loss_aware"] = Field(
         "paper", description="paper: eta_con = 1, no inverter loss; loss_aware: both included"
     )
-    solver: Literal["milp", "dp"] = Field(
-        "milp", description="milp = HiGHS branch and bound; dp = dynamic programme on a grid"
+    solver: Literal["dp", "hybrid", "milp"] = Field(
+        "dp",
+        description="dp = exact dynamic programme on a grid; hybrid = DP plan as MIP start, "
+        "HiGHS proves the gap; milp = HiGHS alone",
     )
     mip_rel_gap: float = Field(0.01, ge=0, le=1, description="relative MIP gap [-]")
-    time_limit_s: float = Field(10.0, gt=0, le=3600, description="solver time limit [s]")
+    time_limit_s: float = Field(5.0, gt=0, le=3600, description="solver time limit [s]")
     gamma_min: float = Field(-1.0, le=0, ge=-10, description="lower bound of Gamma [-]")
     gamma_max: float = Field(2.0, ge=0, le=10, description="upper bound of Gamma [-]")
     threads: int = Field(1, ge=1, le=64, description="solver threads [-]")

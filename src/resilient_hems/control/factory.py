@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.base import Controller
 from resilient_hems.control.baseline import BaselineController
-from resilient_hems.control.mpc.controller import MPCController
+from resilient_hems.control.mpc.controller import MPCController, Solve
+from resilient_hems.control.mpc.dp import solve_dp
+from resilient_hems.control.mpc.hybrid import solve_hybrid
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.sim.plant import plant_params
@@ -25,16 +29,13 @@ def make_controller(cfg: ScenarioConfig, kind: str) -> Controller:
     model = controller_model(cfg)
     c = cfg.controller
     if c.solver == "dp":
-        from resilient_hems.control.mpc.dp import solve_dp
-
-        def solve(inp):
-            return solve_dp(model, inp)
+        solve: Solve = partial(solve_dp, model)
     else:
         milp = MILPSolver(
             model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
                                threads=c.threads)
         )
-        solve = milp.solve
+        solve = milp.solve if c.solver == "milp" else partial(solve_hybrid, model, milp)
     return MPCController(
         model=model, solve=solve, fallback=baseline, fast_factor=cfg.battery.fast_charge_factor
     )

@@ -11,7 +11,9 @@ and a rerun into the same folder reuses finished runs whose configuration matche
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -88,21 +90,58 @@ def run_variant(
     return metrics
 
 
+def _run_in_worker(
+    cfg: ScenarioConfig, variant: Variant, exo: Exogenous, out: Path, queue: Any
+) -> dict[str, Any]:
+    every = max(exo.n_steps // 100, 1)
+
+    def report(k: int, n: int) -> None:
+        if k % every == 0 or k == n:
+            queue.put((variant.name, k))
+
+    return run_variant(cfg, variant, exo, out, report)
+
+
+def _run_parallel(
+    cfg: ScenarioConfig,
+    variants: tuple[Variant, ...],
+    exo: Exogenous,
+    out: Path,
+    bars: dict[str, Progress],
+    workers: int,
+) -> dict[str, dict[str, Any]]:
+    with mp.Manager() as manager, ProcessPoolExecutor(workers) as pool:
+        queue = manager.Queue()
+        futures = {v.name: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
+        pending = set(futures.values())
+        while pending:
+            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                name, k = queue.get()
+                if name in bars:
+                    bars[name](k, exo.n_steps)
+        return {name: f.result() for name, f in futures.items()}
+
+
 def reproduce(
     cfg: ScenarioConfig,
     out: Path,
     variants: tuple[Variant, ...] = VARIANTS,
     progress: ProgressFactory | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
-    """Run every variant, write summary.json and the figures; return the summary."""
+    """Run every variant (``workers`` processes at once), write summary.json and the
+    figures; return the summary."""
     exo = build_exogenous(cfg)
     out.mkdir(parents=True, exist_ok=True)
     write_run_header(out, cfg, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
     write_timeseries(out / "inputs.csv", inputs_frame(exo))
-    summary: dict[str, Any] = {}
-    for v in variants:
-        bar = None if progress is None else progress(v.name, exo.n_steps)
-        summary[v.name] = run_variant(cfg, v, exo, out, bar)
+    bars = {} if progress is None else {v.name: progress(v.name, exo.n_steps) for v in variants}
+    if workers > 1 and len(variants) > 1:
+        results = _run_parallel(cfg, variants, exo, out, bars, workers)
+    else:
+        results = {v.name: run_variant(cfg, v, exo, out, bars.get(v.name)) for v in variants}
+    summary: dict[str, Any] = {v.name: results[v.name] for v in variants}
     summary["paper"] = PAPER_TABLE
     write_json(out / "summary.json", summary)
     from resilient_hems.report.figures import reproduction_figures

@@ -1,0 +1,31 @@
+"""The shipped MPC solve: the dynamic programme finds a near-optimal plan in ~20 ms, HiGHS
+takes it as a MIP start and proves (or improves it to) the relative gap.
+
+Why: HiGHS alone struggles on the primal side with priority weights (incumbents far from
+its bound after seconds), while the DP's plan is typically within a fraction of a percent
+of HiGHS's own dual bound, so the proof usually closes at the root node. The returned plan
+is HiGHS's incumbent, never worse than the DP plan it started from; when HiGHS cannot
+prove the gap in its time limit the plan is still the best incumbent, labelled
+``time_limit`` with the gap it reached.
+"""
+
+from __future__ import annotations
+
+import time
+
+from resilient_hems.control.mpc.dp import solve_dp
+from resilient_hems.control.mpc.milp import MILPSolver
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, Plan
+
+
+def solve_hybrid(model: ControllerModel, milp: MILPSolver, inputs: HorizonInputs) -> Plan:
+    """DP plan -> MIP start -> HiGHS; returns the better of the two with HiGHS's gap."""
+    t0 = time.perf_counter()
+    start = solve_dp(model, inputs)
+    plan = milp.solve(inputs, start=start if start.status == "optimal" else None)
+    if not plan.objective <= start.objective:
+        plan = start if start.status == "optimal" else plan
+    plan.info["dp_objective"] = start.objective
+    plan.info["dp_time_s"] = start.solve_time_s
+    plan.solve_time_s = time.perf_counter() - t0
+    return plan

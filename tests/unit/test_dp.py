@@ -1,0 +1,296 @@
+"""Unit tests of the dynamic-programming MPC solver against independent expectations.
+
+The reference for optimality is exhaustive enumeration of every decision sequence, each
+scored by ``problem.simulate_model`` and ``problem.objective`` (which the DP does not use
+to make its choices); the hand case is worked out from the fridge model's numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import statistics
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.mpc.dp import DPGrid, solve_dp
+from resilient_hems.control.mpc.problem import (
+    PAPER,
+    ControllerModel,
+    HorizonInputs,
+    Weights,
+    controller_model,
+    objective,
+    simulate_model,
+)
+
+BASE = controller_model(ScenarioConfig())
+LOSS_AWARE = controller_model(
+    ScenarioConfig().updated(controller={"controller_model": "loss_aware"})
+)
+SECONDARY_WH = 51.33
+FINE = DPGrid(t_step_c=0.02, e_step_wh=5.0, t_coarse_step_c=0.02)
+
+
+def _random_inputs(rng: np.random.Generator, n: int, regime: str) -> HorizonInputs:
+    """Random but plausible inputs: "mixed", "tight" (nearly empty battery, little PV,
+    warm fridge: the fridge, secondary and battery limits trade off) or "sunny" (PV up to
+    300 Wh/step so the fast mode matters, battery near full so charges are clipped)."""
+    lo, hi = BASE.e_lo_wh, BASE.e_hi_wh
+    if regime == "tight":
+        e0, t0 = lo + rng.uniform(0.0, 250.0), rng.uniform(3.5, 5.0)
+        pv = rng.uniform(0.0, 130.0, n) * (rng.random(n) < 0.3)
+        sec = np.where(rng.random(n) < 0.8, SECONDARY_WH, 0.0)
+    else:
+        e_choice = rng.integers(3)
+        if e_choice == 0:
+            e0 = lo + rng.uniform(0.0, 150.0)
+        elif e_choice == 1 or regime == "sunny":
+            e0 = hi - rng.uniform(0.0, 300.0)
+        else:
+            e0 = rng.uniform(lo, hi)
+        t0 = rng.uniform(1.0, 5.0)
+        pv_max = 300.0 if regime == "sunny" else 130.0
+        pv = rng.uniform(0.0, pv_max, n) * (rng.random(n) < 0.7)
+        sec = np.where(rng.random(n) < 0.5, SECONDARY_WH, 0.0)
+    return HorizonInputs(
+        t_fr0_c=float(t0),
+        e_bat0_wh=float(e0),
+        pv_wh=pv,
+        t_house_c=rng.uniform(25.0, 32.0, n),
+        secondary_wh=sec,
+    )
+
+
+def _brute_force(model: ControllerModel, inputs: HorizonInputs) -> float:
+    """Best feasible J over every (u_fr, u_s, fast) sequence, scored by simulate_model."""
+    normal = min(1.0, model.gamma_max) * model.charge_unit_wh
+    options = []
+    for k in range(model.n):
+        opts = []
+        for u_fr in (0, 1):
+            for u_s in (0, 1) if inputs.secondary_wh[k] > 0 else (0,):
+                opts.append((u_fr, u_s, False))
+                load = u_fr * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
+                if inputs.pv_wh[k] - load / model.eta_inverter > normal:
+                    opts.append((u_fr, u_s, True))
+        options.append(opts)
+    best = np.inf
+    for seq in itertools.product(*options):
+        a = np.array(seq, dtype=float)
+        gamma, t, e, ok = simulate_model(model, inputs, a[:, 0], a[:, 1], a[:, 2] > 0)
+        if ok.all():
+            best = min(best, objective(model, a[:, 1], gamma, t, e))
+    return best
+
+
+def _assert_consistent(model: ControllerModel, inputs: HorizonInputs, plan) -> None:
+    """The plan is the model's rollout of its decisions and J is its objective."""
+    assert set(np.unique(plan.u_fr)) <= {0.0, 1.0}
+    assert set(np.unique(plan.u_s)) <= {0.0, 1.0}
+    assert np.all(plan.u_s[np.asarray(inputs.secondary_wh) == 0] == 0)
+    fast = plan.gamma > min(1.0, model.gamma_max) + 1e-12
+    gamma, t, e, ok = simulate_model(model, inputs, plan.u_fr, plan.u_s, fast)
+    np.testing.assert_allclose(plan.gamma, gamma, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.t_fr_c, t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.e_bat_wh, e, rtol=0, atol=1e-9)
+    assert plan.objective == pytest.approx(
+        objective(model, plan.u_s, plan.gamma, plan.t_fr_c, plan.e_bat_wh), rel=1e-12, abs=1e-9
+    )
+    if plan.status == "optimal":
+        assert ok.all()
+
+
+def _assert_feasible(model: ControllerModel, plan) -> None:
+    assert plan.status == "optimal"
+    assert np.all(plan.t_fr_c >= model.t_lo_c - 1e-9)
+    assert np.all(plan.e_bat_wh >= model.e_lo_wh - 1e-9)
+    assert np.all(plan.e_bat_wh <= model.e_hi_wh + 1e-9)
+    assert np.all(plan.gamma >= model.gamma_min - 1e-12)
+    assert np.all(plan.gamma <= model.gamma_max + 1e-12)
+    discharge = np.maximum(-plan.gamma, 0.0) * model.charge_unit_wh
+    assert np.all(discharge <= model.discharge_max_wh + 1e-9)
+
+
+# Cases: (seed, N, regime, model, weights); each enumeration stays below ~2^15 sequences.
+CASES = [
+    (0, 4, "mixed", "paper", "priority"),
+    (1, 5, "mixed", "paper", "priority"),
+    (2, 6, "mixed", "paper", "priority"),
+    (3, 7, "mixed", "paper", "priority"),
+    (4, 6, "mixed", "paper", "paper"),
+    (5, 6, "mixed", "loss_aware", "priority"),
+    (6, 7, "mixed", "loss_aware", "priority"),
+    (7, 6, "mixed", "loss_aware", "paper"),
+    (8, 5, "sunny", "paper", "priority"),
+    (9, 6, "sunny", "paper", "priority"),
+    (10, 5, "sunny", "loss_aware", "priority"),
+    (11, 6, "sunny", "loss_aware", "priority"),
+    (12, 5, "sunny", "paper", "paper"),
+    (13, 6, "tight", "paper", "priority"),
+    (14, 6, "tight", "paper", "paper"),
+]
+
+
+def _case(seed, n, regime, model_kind, weights):
+    base = BASE if model_kind == "paper" else LOSS_AWARE
+    model = dataclasses.replace(base, n=n, weights=PAPER if weights == "paper" else base.weights)
+    return model, _random_inputs(np.random.default_rng(seed), n, regime)
+
+
+@pytest.mark.parametrize(("seed", "n", "regime", "model_kind", "weights"), CASES)
+def test_matches_brute_force(seed, n, regime, model_kind, weights):
+    model, inputs = _case(seed, n, regime, model_kind, weights)
+    best = _brute_force(model, inputs)
+    assert np.isfinite(best)  # (0, 0) is always feasible with these inputs
+    plan = solve_dp(model, inputs, FINE)
+    _assert_feasible(model, plan)
+    _assert_consistent(model, inputs, plan)
+    # The forward pass scores every action at its exact successor, so the plan loses only
+    # where the interpolated V_{k+1} misranks two actions. The battery term and the slack
+    # (t_hi is a node) interpolate exactly; what is left is V's kinks between nodes, whose
+    # interpolation error on a 0.02 degC x 5 Wh grid is far below the cost differences of
+    # these short horizons: we allow 1e-3 |J*| + 1e-3 (the observed gap is 0).
+    assert plan.objective >= best - 1e-9 * (1 + abs(best))  # nothing beats enumeration
+    assert plan.objective <= best + 1e-3 * abs(best) + 1e-3
+
+
+@pytest.mark.parametrize("seed", [36, 15, 1, 2])
+def test_near_empty_battery_costs_at_most_one_secondary_step(seed):
+    """Known limitation: V jumps where the battery can just afford one more run, and linear
+    interpolation across the jump misprices states within an E cell of it (seed 36 needs
+    E resolved to 0.2 Wh above e_lo). The loss observed is one secondary step, i.e. at
+    most secondary_w N, never a hard limit."""
+    model, inputs = _case(seed, 6, "tight", "loss_aware", "priority")
+    best = _brute_force(model, inputs)
+    plan = solve_dp(model, inputs, FINE)
+    _assert_feasible(model, plan)
+    assert best - 1e-9 <= plan.objective <= best + model.weights.secondary * model.n
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_default_grid_matches_brute_force(seed):
+    model, inputs = _case(100 + seed, 6, "mixed", "paper", "priority")
+    best = _brute_force(model, inputs)
+    plan = solve_dp(model, inputs)
+    _assert_feasible(model, plan)
+    assert plan.objective <= best + 1e-3 * abs(best) + 1e-3
+
+
+def test_hand_case_runs_fridge_first():
+    """N = 3, no PV, house 30 degC, T0 = 4.5 degC: cool now, idle, cool again."""
+    model = dataclasses.replace(BASE, n=3)
+    a, b, d = model.fridge_a, model.fridge_b_on_c, model.fridge_d
+    t0, th = 4.5, 30.0
+    inputs = HorizonInputs(t0, 3000.0, np.zeros(3), np.full(3, th), np.zeros(3))
+    # step 0: running is feasible (T1 = 1.82 >= 0); idling would give T1 = 5.63, a slack
+    # of 1.63 degC at weight zeta (N - 0) = 300, i.e. 489, against 41.67 Wh of battery
+    # worth 0.004 -- so the fridge runs.
+    t1_on = a * t0 + b + d * th
+    t1_off = a * t0 + d * th
+    assert t1_on == pytest.approx(1.8217, abs=1e-3) and t1_on >= model.t_lo_c
+    assert model.weights.zeta * 3 * (t1_off - model.t_hi_c) > 400
+    # step 1: running again would freeze (a T1 + b + d th < 0), so it idles
+    assert a * t1_on + b + d * th < model.t_lo_c
+    t2 = a * t1_on + d * th
+    # step 2: idling ends at 4.27 degC (slack 27 at weight 1), running at 0.46 degC
+    assert a * t2 + d * th > model.t_hi_c
+    assert a * t2 + b + d * th >= model.t_lo_c
+    plan = solve_dp(model, inputs)
+    _assert_feasible(model, plan)
+    np.testing.assert_array_equal(plan.u_fr, [1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(plan.u_s, [0.0, 0.0, 0.0])
+    assert plan.t_fr_c.max() <= model.t_hi_c
+    expected = -model.weights.battery * (3 * 3000.0 - 3 * model.fridge_energy_wh
+                                         - model.fridge_energy_wh)
+    assert plan.objective == pytest.approx(expected, abs=1e-9)
+    assert plan.info["value_estimate"] == pytest.approx(plan.objective, abs=1e-3)
+
+
+def test_empty_battery_at_night_keeps_fridge_off():
+    """At e_lo with no PV nothing can be drawn: the only feasible plan is all off."""
+    model = dataclasses.replace(BASE, n=6)
+    inputs = HorizonInputs(4.5, model.e_lo_wh, np.zeros(6), np.full(6, 30.0),
+                           np.full(6, SECONDARY_WH))
+    plan = solve_dp(model, inputs)
+    _assert_feasible(model, plan)
+    assert plan.u_fr.sum() == 0 and plan.u_s.sum() == 0
+    np.testing.assert_allclose(plan.e_bat_wh, model.e_lo_wh)
+
+
+def test_rejects_weights_that_favour_spilling():
+    model = dataclasses.replace(BASE, n=3, weights=Weights(1.0, 1e-4, 1.0, 0.0, 1.0))
+    inputs = HorizonInputs(2.0, 3000.0, np.zeros(3), np.full(3, 30.0), np.zeros(3))
+    with pytest.raises(ValueError, match="spilling"):
+        solve_dp(model, inputs)
+
+
+def test_grid_validation():
+    with pytest.raises(ValueError, match="t_step_c"):
+        DPGrid(t_step_c=0.0)
+    with pytest.raises(ValueError, match="dtype"):
+        DPGrid(dtype="float16")  # type: ignore[arg-type]
+
+
+@st.composite
+def _problems(draw):
+    n = draw(st.integers(1, 24))
+    kind = draw(st.sampled_from(["paper", "loss_aware"]))
+    base = BASE if kind == "paper" else LOSS_AWARE
+    weights = draw(st.sampled_from([base.weights, PAPER]))
+    pv = draw(st.lists(st.just(0.0) | st.floats(0.0, 300.0), min_size=n, max_size=n))
+    th = draw(st.lists(st.floats(20.0, 35.0), min_size=n, max_size=n))
+    sec = draw(st.lists(st.sampled_from([0.0, 8.0, 43.33, SECONDARY_WH]), min_size=n,
+                        max_size=n))
+    t0 = draw(st.floats(0.0, 8.0))
+    e0 = draw(st.floats(base.e_lo_wh, base.e_hi_wh))
+    model = dataclasses.replace(base, n=n, weights=weights)
+    return model, HorizonInputs(t0, e0, np.asarray(pv, float), np.asarray(th), np.asarray(sec))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problems(), st.sampled_from([DPGrid(), DPGrid(0.2, 40.0), DPGrid(dtype="float64")]))
+def test_plan_is_feasible_and_consistent(problem, grid):
+    model, inputs = problem
+    plan = solve_dp(model, inputs, grid)
+    _assert_feasible(model, plan)
+    _assert_consistent(model, inputs, plan)
+    assert np.isfinite(plan.info["value_estimate"])
+    # sanity bound (not a theorem): never clearly worse than the always-feasible all-off plan
+    off = np.zeros(model.n)
+    gamma, t, e, _ = simulate_model(model, inputs, off, off)
+    j_off = objective(model, off, gamma, t, e)
+    assert plan.objective <= j_off + 1e-3 * abs(j_off) + 1.0
+
+
+def _day_inputs(model: ControllerModel) -> HorizonInputs:
+    """Midnight start: sine-day PV peaking at 125 Wh/step, house ~29 degC, fans and lights."""
+    hour = np.arange(model.n) / 6.0
+    pv = np.clip(125.0 * np.sin(np.pi * (hour - 6.0) / 12.0), 0.0, None)
+    t_house = 29.0 + 1.5 * np.sin(2 * np.pi * (hour - 9.0) / 24.0)
+    sec = np.where((hour >= 21) | (hour < 9), SECONDARY_WH, np.where(hour >= 18, 8.0, 0.0))
+    return HorizonInputs(2.0, 5400.0, pv, t_house, sec)
+
+
+def test_full_horizon_day(capsys):
+    model = BASE
+    inputs = _day_inputs(model)
+    times = []
+    for _ in range(10):
+        plan = solve_dp(model, inputs)
+        times.append(plan.solve_time_s)
+    _assert_feasible(model, plan)
+    _assert_consistent(model, inputs, plan)
+    # all secondary demand served, fridge in its band, estimate close to the realised J
+    assert plan.u_s.sum() == np.count_nonzero(inputs.secondary_wh)
+    assert plan.t_fr_c.max() <= model.t_hi_c + 1e-9
+    assert plan.info["value_estimate"] == pytest.approx(plan.objective, rel=1e-4)
+    finer = solve_dp(model, inputs, DPGrid(0.05, 10.0))
+    assert plan.objective <= finer.objective + 1e-4 * abs(finer.objective)
+    with capsys.disabled():
+        print(f"\n[dp] N=144 day case: median {1e3 * statistics.median(times):.1f} ms, "
+              f"J = {plan.objective:.4f}, states = {plan.info['n_states']:.0f}")
