@@ -9,13 +9,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.dates as mdates  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.dates as mdates
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-from resilient_hems.config import ScenarioConfig  # noqa: E402
-from resilient_hems.exogenous import Exogenous  # noqa: E402
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.exogenous import Exogenous
 
 
 def _save(fig: plt.Figure, path: Path) -> None:

@@ -26,8 +26,8 @@ Solve = Callable[[HorizonInputs], Plan]
 def gamma_to_command(u_fr: float, u_s: float, gamma: float, fast_factor: float) -> Command:
     """Map the first step of a plan to the plant (paper section III-B.1): c, d and x_bat."""
     return Command(
-        u_fr=int(round(u_fr)),
-        u_s=int(round(u_s)),
+        u_fr=int(u_fr > 0.5),
+        u_s=int(u_s > 0.5),
         charge=int(gamma > 0),
         discharge=int(gamma < 0),
         rate=fast_factor if gamma > 1.0 else 1.0,
