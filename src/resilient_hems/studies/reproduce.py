@@ -72,7 +72,8 @@ def run_variant(
     """Run one variant (or reuse its finished result in ``out``) and return its metrics."""
     vcfg = cfg.updated(controller=variant.overrides) if variant.overrides else cfg
     marker = None if out is None else out / f"metrics_{variant.name}.json"
-    if marker is not None and marker.exists():
+    series = None if out is None else out / f"timeseries_{variant.name}.csv"
+    if marker is not None and marker.exists() and series is not None and series.exists():
         done = json.loads(marker.read_text())
         if done.get("config_toml") == to_toml(vcfg):
             if progress is not None:
@@ -84,8 +85,9 @@ def run_variant(
     metrics["fridge_violation_h_per_day_over_8_days"] = (
         metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
     )
-    if out is not None and marker is not None:
-        write_timeseries(out / f"timeseries_{variant.name}.csv", ts)
+    if marker is not None and series is not None:
+        # the series first: a marker exists only when its series is complete
+        write_timeseries(series, ts)
         write_json(marker, {"config_toml": to_toml(vcfg), "metrics": metrics})
     return metrics
 

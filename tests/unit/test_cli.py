@@ -1,0 +1,84 @@
+"""The command line as a user meets it: outputs, files, exit codes, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import pytest
+from typer.testing import CliRunner
+
+from resilient_hems.cli import app
+from resilient_hems.config import ScenarioConfig, to_toml
+
+runner = CliRunner()
+
+
+def test_config_show_is_valid_toml_with_the_paper_defaults():
+    res = runner.invoke(app, ["config", "show"])
+    assert res.exit_code == 0
+    data = tomllib.loads(res.stdout)
+    assert data["battery"]["capacity_wh"] == 5400.0
+    assert data["loads"]["secondary"][1]["name"] == "fans"
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ("[battery]\ncapacity_wh = -3\n", "battery.capacity_wh = -3"),
+        ("[battery]\nmin_energy_wh = 6000.0\n", "must be below capacity_wh"),
+        ("[fridge]\nt_low_c = 5.0\nt_high_c = 4.0\n", "must be below t_high_c"),
+        ("[controler]\nweights = 'paper'\n", "controler"),
+        ("[weather]\npath = 'no/such/file.csv'\n", "no/such/file.csv"),
+    ],
+)
+def test_bad_input_gives_one_message_and_exit_2(tmp_path, toml, needle):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(toml)
+    res = runner.invoke(app, ["simulate", "--config", str(cfg), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert needle in res.output
+    assert "Traceback" not in res.output
+
+
+def test_unknown_controller_is_rejected():
+    res = runner.invoke(app, ["simulate", "--controller", "fuzzy"])
+    assert res.exit_code == 2
+    assert "choose one of baseline, mpc" in res.output
+
+
+def test_reproduce_one_day_writes_everything_and_resumes(tmp_path):
+    cfg = tmp_path / "day.toml"
+    cfg.write_text(to_toml(ScenarioConfig().updated(simulation={"days": 1.0})))
+    out = tmp_path / "rep"
+    args = ["reproduce", "--config", str(cfg), "--out", str(out), "--workers", "1"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("baseline", "mpc", "mpc_paper", "mpc_loss_aware"):
+        for key in ("fridge_violation_h_per_day", "fridge_not_served_h_per_day",
+                    "secondary_not_served_pct"):
+            assert key in summary[name]
+        assert (out / f"timeseries_{name}.csv").exists()
+    for fig in ("fig3_secondary_demand", "fig6_violation", "inputs",
+                "fig5_fridge_battery_mpc", "fig5_secondary_baseline"):
+        assert (out / f"{fig}.png").stat().st_size > 10_000
+    assert "7.1250" in res.stdout and "48.63" in res.stdout
+    assert not list(out.glob(".*.tmp"))
+    # a rerun after a crash that lost one run reuses the finished ones and recomputes the
+    # lost one to identical numbers
+    kept = (out / "timeseries_baseline.csv").stat().st_mtime_ns
+    (out / "metrics_mpc.json").unlink()
+    res2 = runner.invoke(app, args)
+    assert res2.exit_code == 0, res2.output
+    assert _results(json.loads((out / "summary.json").read_text())) == _results(summary)
+    assert (out / "timeseries_baseline.csv").stat().st_mtime_ns == kept
+    assert (out / "metrics_mpc.json").exists()
+
+
+def _results(summary: dict) -> dict:
+    """Everything but wall-clock timings, which are measurements of the machine."""
+    return {
+        name: {k: v for k, v in m.items() if k != "solve_time_s"}
+        for name, m in summary.items()
+    }
