@@ -99,7 +99,8 @@ class DPGrid:
 
     ``t_step_c`` is the temperature spacing on [t_lo, t_hi + t_fine_margin_c]; above it the
     spacing is ``t_coarse_step_c`` (up to max(T0, max T_house), which bounds every reachable
-    temperature). ``e_step_wh`` is the battery spacing on [e_lo, e_hi]. ``dtype`` is the
+    temperature). ``e_step_wh`` is the battery spacing on [e_lo, e_hi], widened where
+    more than ``max_e_cells`` cells would be needed (large batteries). ``dtype`` is the
     float type of the value arrays: float32 is about twice as fast and, with the offsets
     described in the module docstring, resolves the objective to ~1e-4 near good states.
     """
@@ -109,6 +110,7 @@ class DPGrid:
     t_fine_margin_c: float = 2.0
     t_coarse_step_c: float = 1.0
     dtype: Literal["float32", "float64"] = "float32"
+    max_e_cells: int = 432  # 5400 - 1080 Wh at 10 Wh; beyond it the spacing grows
 
     def __post_init__(self) -> None:
         for name in ("t_step_c", "e_step_wh", "t_coarse_step_c"):
@@ -220,7 +222,8 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
     # ---- grids and actions -------------------------------------------------------------
     tg = _t_grid(model, grid, max(t0, float(t_house.max())))
     nt = len(tg)
-    m_e = max(1, math.ceil((e_hi - e_lo) / grid.e_step_wh - 1e-9))
+    # a large battery would make the grid (and memory) grow without bound: cap the cells
+    m_e = max(1, min(math.ceil((e_hi - e_lo) / grid.e_step_wh - 1e-9), grid.max_e_cells))
     he = (e_hi - e_lo) / m_e
     eg = e_lo + he * np.arange(m_e + 1)
     acts = _actions(model, inputs, he)
