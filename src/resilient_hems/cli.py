@@ -19,7 +19,13 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from resilient_hems.config import ConfigError, load_config, to_toml
+from resilient_hems.config import (
+    ConfigError,
+    ScenarioConfig,
+    load_config,
+    parse_config,
+    to_toml,
+)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
@@ -122,11 +128,38 @@ def reproduce(
         )
 
 
+def parse_inject(text: str) -> dict[str, Any]:
+    """``"solver_failure_rate=0.1,seed=3"`` -> {"solver_failure_rate": "0.1", "seed": "3"}."""
+    out: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise UserError(f"--inject: {item!r} is not of the form name=value")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def with_overrides(cfg: ScenarioConfig, inject: str, fill: bool, weather: Path | None):
+    """The scenario with the command line's fault, gap-filling and weather overrides."""
+    data = cfg.model_dump()
+    data["faults"].update(parse_inject(inject))
+    data["weather"]["fill_gaps"] = data["weather"]["fill_gaps"] or fill
+    if weather is not None:
+        data["weather"]["path"] = str(weather)
+    return parse_config(data, "the command line")
+
+
 @app.command()
 def simulate(
     config: ConfigOpt = None,
     controller: Annotated[str, typer.Option(help="mpc or baseline")] = "mpc",
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/simulate"),
+    inject: Annotated[
+        str, typer.Option(help="faults, e.g. solver_failure_rate=0.1,sensor_dropout_rate=0.05 "
+                          "(names: hems config show, [faults])")
+    ] = "",
+    fill: Annotated[bool, typer.Option("--fill", help="interpolate weather gaps")] = False,
+    weather: Annotated[Path | None, typer.Option(help="weather CSV / NSRDB file")] = None,
 ) -> None:
     """Run one scenario with one controller; write its time series and metrics."""
     from resilient_hems.control.factory import CONTROLLERS
@@ -137,7 +170,7 @@ def simulate(
             raise UserError(
                 f"--controller {controller!r} is not known; choose one of {', '.join(CONTROLLERS)}"
             )
-        cfg = load_config(config)
+        cfg = with_overrides(load_config(config), inject, fill, weather)
         with progress_bars() as bars:
             summary = reproduce(cfg, out, (Variant(controller, controller, {}),), bars)
         print_table(summary)

@@ -261,6 +261,40 @@ class SimulationConfig(_Section):
         return round(self.days * 86400 / self.step_s)
 
 
+class FaultConfig(_Section):
+    """Faults injected into the closed loop (all off by default), reproducible by seed."""
+
+    seed: int = Field(0, ge=0, description="random seed of every injected fault")
+    solver_failure_rate: float = Field(
+        0.0, ge=0, le=1, description="probability that an MPC solve returns no plan [-]"
+    )
+    sensor_dropout_rate: float = Field(
+        0.0, ge=0, le=1, description="probability that a measurement is missing (NaN) [-]"
+    )
+    sensor_stale_rate: float = Field(
+        0.0, ge=0, le=1, description="probability that a sensor freezes for stale_steps [-]"
+    )
+    stale_steps: int = Field(6, ge=1, le=1000, description="length of a frozen spell [steps]")
+    sensor_noise_c: float = Field(0.0, ge=0, le=10, description="fridge sensor noise sd [degC]")
+    sensor_noise_wh: float = Field(0.0, ge=0, le=1000, description="battery sensor noise sd [Wh]")
+    forecast_gap_rate: float = Field(
+        0.0, ge=0, le=1, description="probability of a NaN block in a step's forecast [-]"
+    )
+    forecast_gap_steps: int = Field(12, ge=1, le=1000, description="NaN block length [steps]")
+    forecast_short_rate: float = Field(
+        0.0, ge=0, le=1, description="probability that a forecast is cut short [-]"
+    )
+
+    @property
+    def active(self) -> bool:
+        return any(
+            getattr(self, f) > 0
+            for f in ("solver_failure_rate", "sensor_dropout_rate", "sensor_stale_rate",
+                      "sensor_noise_c", "sensor_noise_wh", "forecast_gap_rate",
+                      "forecast_short_rate")
+        )
+
+
 class ScenarioConfig(_Section):
     """A whole scenario. ``hems config show`` prints it as TOML."""
 
@@ -274,6 +308,7 @@ class ScenarioConfig(_Section):
     loads: LoadsConfig = Field(default_factory=LoadsConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    faults: FaultConfig = Field(default_factory=FaultConfig)
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:

@@ -50,7 +50,7 @@ def run_metrics(
     s_on = ts["plant_secondary_on"].to_numpy() == 1
     n_wanted = int(wanted.sum())
     sources = ts["source"].astype(str)
-    mpc_steps = sources != "baseline"
+    mpc_steps = ~sources.isin(["baseline", "safe_default"])
     solve_times = ts.loc[mpc_steps, "solve_time_s"].to_numpy(dtype=float)
     gaps = ts.loc[mpc_steps & (sources == "mpc"), "solve_gap"].to_numpy(dtype=float)
     fridge_nh = float(not_served.sum() * step_h / days)
@@ -84,6 +84,10 @@ def run_metrics(
         "fast_charge_steps": int((ts["cmd_rate"] > 1).sum()),
         "shortfall_steps": int(ts["plant_shortfall"].sum()),
         "fallback_steps": int((sources == "fallback").sum()),
+        "previous_plan_steps": int((sources == "previous_plan").sum()),
+        "safe_default_steps": int((sources == "safe_default").sum()),
+        "estimated_state_steps": int(ts["estimated_state"].sum()),
+        "forecast_repaired_steps": int((ts["forecast_repaired"] > 0).sum()),
         "time_limit_steps": int((ts["solve_status"].astype(str) == "time_limit").sum()),
         "solve_time_s": _percentiles(solve_times),
         "solve_gap": {"median": float(np.median(gaps)) if gaps.size else 0.0,

@@ -79,6 +79,8 @@ def test_metrics_by_hand():
             "solve_status": ["optimal", "time_limit", "optimal", "optimal", "optimal", "optimal"],
             "solve_time_s": [0.01, 0.02, 0.03, 0.04, 0.05, 0.06],
             "solve_gap": [0.0] * 6,
+            "estimated_state": [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+            "forecast_repaired": [0.0, 3.0, 0.0, 0.0, 0.0, 0.0],
         },
         index=idx,
     )
@@ -91,6 +93,7 @@ def test_metrics_by_hand():
     # secondary wanted in 4 steps, served in 2 -> 50 %
     assert m["secondary_not_served_pct"] == pytest.approx(50.0)
     assert m["fallback_steps"] == 1 and m["time_limit_steps"] == 1
+    assert m["estimated_state_steps"] == 1 and m["forecast_repaired_steps"] == 1
     assert m["solve_time_s"]["median"] == pytest.approx(0.035)
 
 
@@ -106,7 +109,7 @@ def test_gamma_mapping_of_the_paper(gamma, charge, discharge, rate):
 
 
 def test_failed_solve_falls_back_to_the_baseline_in_the_same_step(exo):
-    mpc = make_controller(ONE_DAY, "mpc")
+    mpc = make_controller(ONE_DAY, "mpc").inner
     n = mpc.model.n
     nan = np.full(n, np.nan)
 

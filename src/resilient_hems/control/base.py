@@ -18,12 +18,14 @@ from resilient_hems.sim.plant import Command
 
 @dataclass(frozen=True)
 class Observation:
-    """Measurements at the start of step ``k``."""
+    """Measurements at the start of step ``k``; NaN = missing; ages in seconds."""
 
     k: int
     time: pd.Timestamp
     t_fr_c: float
     e_bat_wh: float
+    t_fr_age_s: float = 0.0
+    e_bat_age_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import pandas as pd
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.base import Controller, Forecast, Observation
 from resilient_hems.exogenous import Exogenous
+from resilient_hems.sim.faults import FaultInjector
 from resilient_hems.sim.plant import plant_params, plant_step
 
 Progress = Callable[[int, int], None]
@@ -30,12 +31,15 @@ def run_closed_loop(
     p = plant_params(cfg)
     t_fr, e_bat = cfg.fridge.initial_temp_c, cfg.battery.initial_energy_wh
     n = exo.n_steps
+    faults = FaultInjector(cfg.faults, cfg.simulation.step_s) if cfg.faults.active else None
     rows = []
     for k in range(n):
         obs = Observation(k=k, time=exo.times[k], t_fr_c=t_fr, e_bat_wh=e_bat)
         forecast = Forecast(
             pv_wh=exo.pv_wh[k:], t_house_c=exo.t_house_c[k:], secondary_wh=exo.secondary_wh[k:]
         )
+        if faults is not None:
+            obs, forecast = faults.observe(obs), faults.forecast(forecast)
         decision = controller.decide(obs, forecast)
         cmd = decision.command
         res = plant_step(
@@ -46,6 +50,10 @@ def run_closed_loop(
                 "t_fr_c": t_fr,
                 "e_bat_wh": e_bat,
                 "t_house_c": exo.t_house_c[k],
+                "measured_t_fr_c": obs.t_fr_c,
+                "measured_e_bat_wh": obs.e_bat_wh,
+                "estimated_state": decision.extra.get("estimated_state", 0.0),
+                "forecast_repaired": decision.extra.get("forecast_repaired", 0.0),
                 "pv_potential_wh": exo.pv_wh[k],
                 "secondary_demand_wh": exo.secondary_wh[k],
                 "cmd_u_fr": cmd.u_fr,
@@ -75,7 +83,8 @@ def run_closed_loop(
 
 
 def _check_finite(frame: pd.DataFrame) -> pd.DataFrame:
-    numeric = frame.select_dtypes(include=[np.number]).drop(columns=["objective", "solve_gap"])
+    measured = ["objective", "solve_gap", "measured_t_fr_c", "measured_e_bat_wh"]
+    numeric = frame.select_dtypes(include=[np.number]).drop(columns=measured)
     bad = ~np.isfinite(numeric.to_numpy())
     if bad.any():
         col = numeric.columns[np.argwhere(bad)[0][1]]

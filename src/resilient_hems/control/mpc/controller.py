@@ -42,16 +42,27 @@ def plan_is_usable(model: ControllerModel, inp: HorizonInputs, plan: Plan) -> bo
     return bool(ok[0])
 
 
+def failed_plan(n: int, status: str) -> Plan:
+    """A plan that carries no decisions, only why there are none."""
+    nan = np.full(n, np.nan)
+    return Plan(nan, nan, nan, nan, nan, float("nan"), status=status, gap=float("inf"))
+
+
 @dataclass
 class MPCController:
-    """MPC with a solver callback (MILP or DP) and the baseline as its fallback."""
+    """MPC with a solver callback (MILP or DP) and a fixed fallback chain:
+    fresh plan -> the previous plan shifted by the steps since it was made (while it is
+    younger than ``max_plan_age_steps`` and its next step is feasible from the measured
+    state) -> the baseline rule. Every decision records which of them it came from."""
 
     model: ControllerModel
     solve: Solve
     fallback: BaselineController
     fast_factor: float = 2.0
+    max_plan_age_steps: int = 6
     name: str = "mpc"
     last_plan: Plan | None = None
+    plan_age: int = 0
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
         n = self.model.n
@@ -64,27 +75,36 @@ class MPCController:
             t_house_c=forecast.t_house_c[:n],
             secondary_wh=forecast.secondary_wh[:n],
         )
-        plan = self.solve(inp)
+        try:
+            plan = self.solve(inp)
+        except Exception as err:  # a crashing solver must not leave the house uncontrolled
+            plan = failed_plan(n, f"error: {type(err).__name__}: {err}")
         # the fallback's thermostat follows the fridge either way, so a switch is seamless
         fallback = self.fallback.decide(obs, forecast)
-        extra = {"objective_bound": plan.info.get("dual_bound", float("nan"))}
+        common = {"solve_time_s": plan.solve_time_s, "status": plan.status, "gap": plan.gap}
         if plan_is_usable(self.model, inp, plan):
-            self.last_plan = plan
+            self.last_plan, self.plan_age = plan, 0
+            first = (plan.u_fr[0], plan.u_s[0], plan.gamma[0])
             return Decision(
-                command=gamma_to_command(plan.u_fr[0], plan.u_s[0], plan.gamma[0],
-                                         self.fast_factor),
+                command=gamma_to_command(*first, self.fast_factor),
                 source=self.name,
-                solve_time_s=plan.solve_time_s,
-                status=plan.status,
-                gap=plan.gap,
                 objective=plan.objective,
-                extra=extra,
+                **common,
             )
-        return Decision(
-            command=fallback.command,
-            source="fallback",
-            solve_time_s=plan.solve_time_s,
-            status=plan.status,
-            gap=plan.gap,
-            extra=extra,
-        )
+        self.plan_age += 1
+        shifted = self._shifted_previous(inp)
+        if shifted is not None:
+            return Decision(command=shifted, source="previous_plan", **common)
+        return Decision(command=fallback.command, source="fallback", **common)
+
+    def _shifted_previous(self, inp: HorizonInputs) -> Command | None:
+        plan, age = self.last_plan, self.plan_age
+        if plan is None or age >= min(self.max_plan_age_steps, self.model.n):
+            return None
+        u_fr, u_s, gamma = plan.u_fr[age:], plan.u_s[age:], plan.gamma[age:]
+        # u_s may only be on where there is demand now
+        u_s = u_s * (inp.secondary_wh[: len(u_s)] > 0)
+        *_, ok = simulate_model(self.model, inp, u_fr[:1], u_s[:1], gamma[:1] > 1.0)
+        if not ok[0]:
+            return None
+        return gamma_to_command(u_fr[0], u_s[0], gamma[0], self.fast_factor)

@@ -1,0 +1,136 @@
+"""The supervisor between the measurements and any controller: it never lets a controller
+command from garbage.
+
+* Measurements that are missing (NaN), out of physical range or older than
+  ``max_age_s`` are *invalid*; an invalid one is replaced by a model-based estimate
+  (the last good state propagated through the fridge and battery models under the
+  commands actually sent) for at most ``max_estimate_steps`` steps. After that the house
+  gets the hardware-safe default: the compressor on a fixed duty cycle, secondary loads off,
+  the battery charging from any PV surplus.
+* Forecast values that are missing are repaired by persistence (the last valid value
+  before them, else the first after) and a forecast shorter than the horizon is padded
+  with the same hour of the day before; each repair is counted in the decision.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from resilient_hems.control.base import Controller, Decision, Forecast, Observation
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, simulate_model
+from resilient_hems.sim.plant import Command
+
+
+@dataclass(frozen=True)
+class SensorLimits:
+    """What a plausible measurement is."""
+
+    t_fr_range_c: tuple[float, float] = (-30.0, 60.0)
+    e_bat_range_wh: tuple[float, float] = (0.0, 1e7)
+    max_age_s: float = 1800.0
+    max_estimate_steps: int = 6
+    safe_duty_steps: int = 3  # safe default: compressor on one step in this many
+
+
+def repair_series(values: np.ndarray, n: int, period: int) -> tuple[np.ndarray, int]:
+    """Fill NaN by persistence and pad to ``n`` with the value one ``period`` earlier.
+
+    Returns the repaired array and how many values were filled or padded.
+    """
+    x = np.asarray(values, dtype=float)[:n].copy()
+    bad = ~np.isfinite(x)
+    repaired = int(bad.sum())
+    if bad.all():
+        x[:] = 0.0
+    elif repaired:
+        idx = np.where(~bad, np.arange(len(x)), -1)
+        np.maximum.accumulate(idx, out=idx)
+        first_good = int(np.argmax(~bad))
+        idx[idx < 0] = first_good
+        x = x[idx]
+    if len(x) < n:
+        pad = n - len(x)
+        out = np.concatenate([x, np.empty(pad)])
+        for i in range(len(x), n):
+            out[i] = out[i - period] if i >= period else out[len(x) - 1]
+        x, repaired = out, repaired + pad
+    return x, repaired
+
+
+@dataclass
+class Supervisor:
+    """Wraps a controller: validates measurements and forecasts before it decides."""
+
+    inner: Controller
+    model: ControllerModel
+    horizon: int
+    steps_per_day: int
+    limits: SensorLimits = field(default_factory=SensorLimits)
+    name: str = ""
+    _state: tuple[float, float] | None = None  # last good or estimated (T_fr, E_bat)
+    _estimated_steps: int = 0
+    _last: tuple[Command, float, float, float] | None = None  # command, pv, T_house, E_s
+
+    def __post_init__(self) -> None:
+        self.name = self.name or self.inner.name
+
+    def _valid(self, value: float, bounds: tuple[float, float], age_s: float) -> bool:
+        lo, hi = bounds
+        return math.isfinite(value) and lo <= value <= hi and age_s <= self.limits.max_age_s
+
+    def _predicted(self) -> tuple[float, float] | None:
+        """The last state pushed one step through the models under the last command."""
+        if self._state is None or self._last is None:
+            return None
+        (t, e), (cmd, pv, t_house, secondary) = self._state, self._last
+        inp = HorizonInputs(t, e, np.array([pv]), np.array([t_house]), np.array([secondary]))
+        _, t1, e1, _ = simulate_model(
+            self.model, inp, np.array([cmd.u_fr]), np.array([cmd.u_s]),
+            np.array([cmd.rate > 1.0]),
+        )
+        return float(t1[0]), float(np.clip(e1[0], self.model.e_lo_wh, self.model.e_hi_wh))
+
+    def decide(self, obs: Observation, forecast: Forecast) -> Decision:
+        fc, n_repaired = self._repair(forecast)
+        predicted = self._predicted()
+        t_ok = self._valid(obs.t_fr_c, self.limits.t_fr_range_c, obs.t_fr_age_s)
+        e_ok = self._valid(obs.e_bat_wh, self.limits.e_bat_range_wh, obs.e_bat_age_s)
+        estimated = not (t_ok and e_ok)
+        if estimated:
+            self._estimated_steps += 1
+            if predicted is None or self._estimated_steps > self.limits.max_estimate_steps:
+                return self._safe_default(obs, fc, n_repaired)
+            t = obs.t_fr_c if t_ok else predicted[0]
+            e = obs.e_bat_wh if e_ok else predicted[1]
+            obs = replace(obs, t_fr_c=t, e_bat_wh=e)
+        else:
+            self._estimated_steps = 0
+        decision = self.inner.decide(obs, fc)
+        self._remember(obs.t_fr_c, obs.e_bat_wh, decision.command, fc)
+        extra = {**decision.extra, "forecast_repaired": float(n_repaired),
+                 "estimated_state": float(estimated)}
+        return replace(decision, extra=extra)
+
+    def _remember(self, t: float, e: float, cmd: Command, fc: Forecast) -> None:
+        self._state = (t, e)
+        self._last = (cmd, float(fc.pv_wh[0]), float(fc.t_house_c[0]), float(fc.secondary_wh[0]))
+
+    def _safe_default(self, obs: Observation, fc: Forecast, n_repaired: int) -> Decision:
+        on = int(obs.k % self.limits.safe_duty_steps == 0)
+        cmd = Command(u_fr=on, u_s=0, charge=1, discharge=int(on))
+        self._state, self._last = None, None
+        return Decision(command=cmd, source="safe_default", status="no valid measurement",
+                        extra={"forecast_repaired": float(n_repaired), "estimated_state": 1.0})
+
+    def _repair(self, forecast: Forecast) -> tuple[Forecast, int]:
+        n, period = self.horizon, self.steps_per_day
+        pv, a = repair_series(forecast.pv_wh, n, period)
+        th, b = repair_series(forecast.t_house_c, n, period)
+        sec, c = repair_series(forecast.secondary_wh, n, period)
+        if a + b + c == 0:
+            return forecast, 0
+        return Forecast(pv_wh=np.clip(pv, 0.0, None), t_house_c=th,
+                        secondary_wh=np.clip(sec, 0.0, None)), a + b + c
