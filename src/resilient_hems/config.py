@@ -261,6 +261,26 @@ class SimulationConfig(_Section):
         return round(self.days * 86400 / self.step_s)
 
 
+class SupervisorConfig(_Section):
+    """Safety envelope around every controller: measurement and forecast checks."""
+
+    max_measurement_age_s: float = Field(
+        1800.0, gt=0, description="older readings count as missing [s]"
+    )
+    max_estimate_steps: int = Field(
+        6, ge=0, le=1000, description="steps a model estimate may replace a reading [steps]"
+    )
+    safe_duty_steps: int = Field(
+        3, ge=1, le=100, description="safe default: compressor on 1 step in this many [steps]"
+    )
+    forecast_tolerance_wh: float = Field(
+        30.0, ge=0, description="PV forecast error that counts as gross disagreement [Wh/step]"
+    )
+    correction_steps: int = Field(
+        6, ge=0, le=1000, description="steps of PV forecast replaced after a disagreement"
+    )
+
+
 class FaultConfig(_Section):
     """Faults injected into the closed loop (all off by default), reproducible by seed."""
 
@@ -284,6 +304,9 @@ class FaultConfig(_Section):
     forecast_short_rate: float = Field(
         0.0, ge=0, le=1, description="probability that a forecast is cut short [-]"
     )
+    forecast_pv_scale: float = Field(
+        1.0, ge=0, le=10, description="PV forecast = scale x truth (1 = perfect) [-]"
+    )
 
     @property
     def active(self) -> bool:
@@ -292,7 +315,7 @@ class FaultConfig(_Section):
             for f in ("solver_failure_rate", "sensor_dropout_rate", "sensor_stale_rate",
                       "sensor_noise_c", "sensor_noise_wh", "forecast_gap_rate",
                       "forecast_short_rate")
-        )
+        ) or self.forecast_pv_scale != 1.0
 
 
 class ScenarioConfig(_Section):
@@ -308,6 +331,7 @@ class ScenarioConfig(_Section):
     loads: LoadsConfig = Field(default_factory=LoadsConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
 
     @model_validator(mode="after")

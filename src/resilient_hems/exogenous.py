@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+import pvlib
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.models.house import indoor_temperature
@@ -28,6 +29,7 @@ class Exogenous:
     pv_wh: np.ndarray
     t_house_c: np.ndarray
     secondary_wh: np.ndarray
+    pv_clearsky_wh: np.ndarray  # upper bound of pv_wh under a clear sky [Wh]
     n_steps: int  # simulated steps (the rest is the last horizon's look-ahead)
 
 
@@ -52,6 +54,7 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
     )
     secondary = secondary_demand_w(period.index, cfg.loads.secondary) * step / 3600.0
     return Exogenous(
+        pv_clearsky_wh=clearsky_pv_wh(period, cfg),
         times=period.index,
         weather=period,
         pv_wh=pv,
@@ -59,3 +62,33 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
         secondary_wh=secondary,
         n_steps=sim.n_steps,
     )
+
+
+CLEARSKY_MARGIN = 1.25
+"""Measured irradiance exceeds a clear-sky model under cloud enhancement and model error;
+the bound is the clear-sky PV times this margin."""
+
+CLEARSKY_WINDOW_S = 3600
+"""The bound is the largest clear-sky value within +-30 min: NSRDB values are 30-min
+averages held over finer steps, so near sunrise and sunset a held value can exceed the
+clear sky of the step itself several times over."""
+
+
+def clearsky_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
+    """Upper bound of the PV potential per step: pvlib's Ineichen clear sky, its largest
+    value within CLEARSKY_WINDOW_S, times CLEARSKY_MARGIN [Wh]."""
+    site, step = cfg.site, cfg.simulation.step_s
+    location = pvlib.location.Location(site.latitude_deg, site.longitude_deg,
+                                       altitude=site.altitude_m)
+    sky = location.get_clearsky(weather.index + pd.Timedelta(seconds=step / 2))
+    sky.index = weather.index
+    clear = sky[["ghi", "dni", "dhi"]].assign(
+        temp_air=weather["temp_air"], wind_speed=weather["wind_speed"]
+    )
+    irradiance = array_irradiance_w_m2(clear, cfg.pv, site)
+    pv = pv_energy_wh(
+        irradiance, clear["temp_air"].to_numpy(), clear["wind_speed"].to_numpy(), cfg.pv, step
+    )
+    window = max(1, CLEARSKY_WINDOW_S // step) | 1
+    widest = pd.Series(pv).rolling(window, center=True, min_periods=1).max().to_numpy()
+    return CLEARSKY_MARGIN * widest

@@ -108,6 +108,20 @@ def test_forecast_holes_and_short_forecasts_are_repaired(exo, baseline):
     assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
 
 
+def test_a_grossly_wrong_pv_forecast_is_detected_and_replaced(exo, baseline):
+    ts, m = _run(exo, forecast_pv_scale=3.0)
+    # daylight steps see the tripled forecast disagree with the measured PV
+    assert m["forecast_repaired_steps"] > 30
+    assert (ts["source"] == "mpc").all()
+    assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
+
+
+def test_a_perfect_forecast_is_never_touched(exo):
+    ts, m = _run(exo)
+    assert m["forecast_repaired_steps"] == 0
+    assert (ts["forecast_repaired"] == 0).all()
+
+
 def test_repair_series_by_hand():
     x, n = repair_series(np.array([np.nan, 1.0, np.nan, np.nan, 4.0]), 5, 2)
     assert x.tolist() == [1.0, 1.0, 1.0, 1.0, 4.0] and n == 3

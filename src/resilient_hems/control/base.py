@@ -26,6 +26,7 @@ class Observation:
     e_bat_wh: float
     t_fr_age_s: float = 0.0
     e_bat_age_s: float = 0.0
+    pv_last_wh: float = float("nan")  # PV potential measured over the previous step [Wh]
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class Forecast:
     pv_wh: np.ndarray
     t_house_c: np.ndarray
     secondary_wh: np.ndarray
+    pv_clearsky_wh: np.ndarray | None = None  # physical upper bound of pv_wh, if known
 
     def __len__(self) -> int:
         return len(self.pv_wh)

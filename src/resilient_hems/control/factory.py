@@ -30,6 +30,7 @@ def make_controller(cfg: ScenarioConfig, kind: str) -> Controller:
         model=model,
         horizon=cfg.controller.horizon_steps,
         steps_per_day=86400 // cfg.simulation.step_s,
+        limits=cfg.supervisor,
     )
 
 

@@ -9,7 +9,11 @@ command from garbage.
   the battery charging from any PV surplus.
 * Forecast values that are missing are repaired by persistence (the last valid value
   before them, else the first after) and a forecast shorter than the horizon is padded
-  with the same hour of the day before; each repair is counted in the decision.
+  with the same hour of the day before. PV forecasts above the clear-sky bound are cut to
+  it, and when the PV measured over the last step disagrees grossly with what the forecast
+  said (by more than ``forecast_tolerance_wh``), the next ``correction_steps`` of the PV
+  forecast are replaced by the measured value (persistence, within the clear-sky bound).
+  Each repair is counted in the decision.
 """
 
 from __future__ import annotations
@@ -19,20 +23,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from resilient_hems.config import SupervisorConfig
 from resilient_hems.control.base import Controller, Decision, Forecast, Observation
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, simulate_model
 from resilient_hems.sim.plant import Command
 
-
-@dataclass(frozen=True)
-class SensorLimits:
-    """What a plausible measurement is."""
-
-    t_fr_range_c: tuple[float, float] = (-30.0, 60.0)
-    e_bat_range_wh: tuple[float, float] = (0.0, 1e7)
-    max_age_s: float = 1800.0
-    max_estimate_steps: int = 6
-    safe_duty_steps: int = 3  # safe default: compressor on one step in this many
+T_FR_RANGE_C = (-30.0, 60.0)  # what a fridge thermometer can plausibly read [degC]
+E_BAT_MARGIN = 1.05  # a battery reading up to 5 % above capacity is still plausible
 
 
 def repair_series(values: np.ndarray, n: int, period: int) -> tuple[np.ndarray, int]:
@@ -68,10 +65,12 @@ class Supervisor:
     model: ControllerModel
     horizon: int
     steps_per_day: int
-    limits: SensorLimits = field(default_factory=SensorLimits)
+    limits: SupervisorConfig = field(default_factory=SupervisorConfig)
     name: str = ""
     _state: tuple[float, float] | None = None  # last good or estimated (T_fr, E_bat)
     _estimated_steps: int = 0
+    _correction_left: int = 0
+    _pv_measured: float = 0.0
     _last: tuple[Command, float, float, float] | None = None  # command, pv, T_house, E_s
 
     def __post_init__(self) -> None:
@@ -79,7 +78,8 @@ class Supervisor:
 
     def _valid(self, value: float, bounds: tuple[float, float], age_s: float) -> bool:
         lo, hi = bounds
-        return math.isfinite(value) and lo <= value <= hi and age_s <= self.limits.max_age_s
+        fresh = age_s <= self.limits.max_measurement_age_s
+        return math.isfinite(value) and lo <= value <= hi and fresh
 
     def _predicted(self) -> tuple[float, float] | None:
         """The last state pushed one step through the models under the last command."""
@@ -95,9 +95,12 @@ class Supervisor:
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
         fc, n_repaired = self._repair(forecast)
+        fc, n_pv = self._check_pv(obs, fc)
+        n_repaired += n_pv
         predicted = self._predicted()
-        t_ok = self._valid(obs.t_fr_c, self.limits.t_fr_range_c, obs.t_fr_age_s)
-        e_ok = self._valid(obs.e_bat_wh, self.limits.e_bat_range_wh, obs.e_bat_age_s)
+        t_ok = self._valid(obs.t_fr_c, T_FR_RANGE_C, obs.t_fr_age_s)
+        e_range = (0.0, E_BAT_MARGIN * self.model.e_hi_wh)
+        e_ok = self._valid(obs.e_bat_wh, e_range, obs.e_bat_age_s)
         estimated = not (t_ok and e_ok)
         if estimated:
             self._estimated_steps += 1
@@ -130,7 +133,30 @@ class Supervisor:
         pv, a = repair_series(forecast.pv_wh, n, period)
         th, b = repair_series(forecast.t_house_c, n, period)
         sec, c = repair_series(forecast.secondary_wh, n, period)
-        if a + b + c == 0:
-            return forecast, 0
-        return Forecast(pv_wh=np.clip(pv, 0.0, None), t_house_c=th,
-                        secondary_wh=np.clip(sec, 0.0, None)), a + b + c
+        clear = forecast.pv_clearsky_wh
+        if clear is not None:
+            clear, _ = repair_series(clear, n, period)
+        repaired = Forecast(pv_wh=np.clip(pv, 0.0, None), t_house_c=th,
+                            secondary_wh=np.clip(sec, 0.0, None), pv_clearsky_wh=clear)
+        return repaired, a + b + c
+
+    def _check_pv(self, obs: Observation, fc: Forecast) -> tuple[Forecast, int]:
+        """Clear-sky bound and the measured-versus-forecast check of the PV forecast."""
+        pv, n = fc.pv_wh.copy(), 0
+        said = None if self._last is None else self._last[1]
+        measured = obs.pv_last_wh
+        if said is not None and math.isfinite(measured) and (
+            abs(said - measured) > self.limits.forecast_tolerance_wh
+        ):
+            self._correction_left = self.limits.correction_steps
+            self._pv_measured = measured
+        if self._correction_left > 0:
+            k = min(self._correction_left, len(pv))
+            pv[:k] = self._pv_measured
+            n += k
+            self._correction_left -= 1
+        if fc.pv_clearsky_wh is not None:
+            over = pv > fc.pv_clearsky_wh
+            n += int(over.sum())
+            pv = np.minimum(pv, fc.pv_clearsky_wh)
+        return (replace(fc, pv_wh=pv), n) if n else (fc, 0)

@@ -57,7 +57,7 @@ class FaultInjector:
     def forecast(self, fc: Forecast) -> Forecast:
         rng, c = self._rngs[2], self.cfg
         n = len(fc)
-        arrays = [fc.pv_wh.copy(), fc.t_house_c.copy(), fc.secondary_wh.copy()]
+        arrays = [fc.pv_wh * c.forecast_pv_scale, fc.t_house_c.copy(), fc.secondary_wh.copy()]
         if rng.random() < c.forecast_gap_rate:
             start = int(rng.integers(0, n))
             for a in arrays:
@@ -65,7 +65,8 @@ class FaultInjector:
         if rng.random() < c.forecast_short_rate:
             cut = int(rng.integers(1, n))
             arrays = [a[:cut] for a in arrays]
-        return Forecast(*arrays)
+        clear = None if fc.pv_clearsky_wh is None else fc.pv_clearsky_wh[: len(arrays[0])]
+        return Forecast(*arrays, pv_clearsky_wh=clear)
 
     def failing(self, solve: Solve) -> Solve:
         """``solve`` that, at the configured rate, returns no plan (as after a time-out)."""

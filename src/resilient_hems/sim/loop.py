@@ -34,9 +34,13 @@ def run_closed_loop(
     faults = FaultInjector(cfg.faults, cfg.simulation.step_s) if cfg.faults.active else None
     rows = []
     for k in range(n):
-        obs = Observation(k=k, time=exo.times[k], t_fr_c=t_fr, e_bat_wh=e_bat)
+        obs = Observation(
+            k=k, time=exo.times[k], t_fr_c=t_fr, e_bat_wh=e_bat,
+            pv_last_wh=exo.pv_wh[k - 1] if k else float("nan"),
+        )
         forecast = Forecast(
-            pv_wh=exo.pv_wh[k:], t_house_c=exo.t_house_c[k:], secondary_wh=exo.secondary_wh[k:]
+            pv_wh=exo.pv_wh[k:], t_house_c=exo.t_house_c[k:], secondary_wh=exo.secondary_wh[k:],
+            pv_clearsky_wh=exo.pv_clearsky_wh[k:],
         )
         if faults is not None:
             obs, forecast = faults.observe(obs), faults.forecast(forecast)
