@@ -265,7 +265,7 @@ class SupervisorConfig(_Section):
     """Safety envelope around every controller: measurement and forecast checks."""
 
     max_measurement_age_s: float = Field(
-        1800.0, gt=0, description="older readings count as missing [s]"
+        300.0, gt=0, description="older readings count as missing; a reading is due every step [s]"
     )
     max_estimate_steps: int = Field(
         6, ge=0, le=1000, description="steps a model estimate may replace a reading [steps]"
