@@ -177,6 +177,64 @@ def simulate(
         out_console.print(f"wrote {out}/")
 
 
+@app.command()
+def bench(
+    days: Annotated[
+        int, typer.Option(min=1, max=366, help="days of the cases: 7 (Irma week) or 1")
+    ] = 7,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="write every result, commit, machine, versions")
+    ] = None,
+    cases: Annotated[
+        str,
+        typer.Option(help="comma list of mpc, mpc_paper, baseline, quality, pulp_highs, pulp_cbc"),
+    ] = "",
+    sample_every: Annotated[
+        int | None, typer.Option(min=1, help="steps between the horizons solved by (b) and (c)")
+    ] = None,
+    limit_s: Annotated[
+        float | None, typer.Option(min=0.01, help="per-solve time limit of (b) and (c) [s]")
+    ] = None,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="for CI: 1 day, few samples, short limits")
+    ] = False,
+    config: ConfigOpt = None,
+) -> None:
+    """Benchmark the MPC: solve times, optimality, memory, PuLP + HiGHS / CBC side by side."""
+    from resilient_hems.results import write_json
+    from resilient_hems.studies.bench import (
+        BenchOptions,
+        parse_cases,
+        quick_options,
+        run_bench,
+        tables,
+    )
+
+    with user_errors():
+        try:
+            chosen: dict[str, Any] = {"cases": parse_cases(cases)}
+            if sample_every is not None:
+                chosen["sample_every"] = sample_every
+            if limit_s is not None:
+                chosen["limit_s"] = limit_s
+            opts = quick_options(**chosen) if quick else BenchOptions(days=days, **chosen)
+        except ValueError as err:
+            raise UserError(str(err)) from None
+        cfg = load_config(config)
+        with progress_bars() as bars:
+            result = run_bench(opts, cfg, progress=bars)
+        for title, columns, rows in tables(result):
+            table = Table(title=title)
+            for i, col in enumerate(columns):
+                table.add_column(col, justify="left" if i < 2 else "right", overflow="fold")
+            for row in rows:
+                table.add_row(*row)
+            out_console.print(table)
+        if json_path is not None:
+            write_json(json_path, result)
+            out_console.print(f"wrote {json_path} in {result['bench_wall_s']:.0f} s")
+
+
 def main() -> None:
     app()
 

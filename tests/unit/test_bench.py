@@ -1,0 +1,159 @@
+"""Tests of the benchmark study: the PuLP model is the same MILP as ours, and a quick run
+produces every field the JSON promises (no timing assertions: CI machines vary)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
+from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
+from resilient_hems.exogenous import build_exogenous
+from resilient_hems.results import write_json
+from resilient_hems.studies.bench import (
+    CASES,
+    BenchOptions,
+    build_pulp_milp,
+    parse_cases,
+    quick_options,
+    replay,
+    run_bench,
+    solve_pulp,
+)
+
+pytest.importorskip("pulp")
+
+CFG = ScenarioConfig().updated(simulation={"days": 1.0})
+EXO = build_exogenous(CFG)
+
+
+def _horizon(n: int, k: int, t0: float, e0: float) -> HorizonInputs:
+    return HorizonInputs(
+        t_fr0_c=t0,
+        e_bat0_wh=e0,
+        pv_wh=EXO.pv_wh[k:k + n],
+        t_house_c=EXO.t_house_c[k:k + n],
+        secondary_wh=EXO.secondary_wh[k:k + n],
+    )
+
+
+# (weights, N, start step, T0, E0): night and day steps, warm and cold fridge, battery
+# near empty (the e_lo limit binds), half full, and full (charges clipped at e_hi)
+CASES_SMALL = [
+    ("priority", 6, 0, 2.0, 5400.0),
+    ("priority", 12, 60, 4.5, 1150.0),
+    ("priority", 12, 100, 3.0, 3000.0),
+    ("priority", 9, 126, 1.0, 1300.0),
+    ("paper", 6, 0, 2.0, 5400.0),
+    ("paper", 12, 60, 4.5, 1150.0),
+    ("paper", 12, 80, 0.5, 5300.0),
+    ("paper", 10, 126, 3.9, 2000.0),
+]
+
+
+@pytest.mark.parametrize(("weights", "n", "k", "t0", "e0"), CASES_SMALL)
+def test_pulp_model_matches_our_milp(weights: str, n: int, k: int, t0: float,
+                                     e0: float) -> None:
+    model = dataclasses.replace(
+        controller_model(CFG.updated(controller={"weights": weights})), n=n
+    )
+    inp = _horizon(n, k, t0, e0)
+    ours = MILPSolver(model, MILPOptions(mip_rel_gap=0.0, time_limit_s=60.0)).solve(inp)
+    highs = solve_pulp(model, inp, "highs", time_limit_s=60.0, mip_rel_gap=0.0)
+    cbc = solve_pulp(model, inp, "cbc", time_limit_s=60.0, mip_rel_gap=0.0)
+    assert ours.status == highs.status == cbc.status == "optimal"
+    ref = ours.info["highs_objective"]
+    scale = max(abs(ref), 1.0)
+    # the solvers' own optimal objectives agree ...
+    assert highs.solver_objective == pytest.approx(ref, rel=1e-6, abs=1e-6 * scale)
+    assert cbc.solver_objective == pytest.approx(ref, rel=1e-6, abs=1e-6 * scale)
+    # ... and so do the objectives of their decisions replayed through the model
+    j_ours, ok = replay(model, inp, ours.u_fr, ours.u_s, ours.gamma)
+    assert ok and highs.feasible and cbc.feasible
+    assert highs.objective == pytest.approx(j_ours, rel=1e-6, abs=1e-6 * scale)
+    assert cbc.objective == pytest.approx(j_ours, rel=1e-6, abs=1e-6 * scale)
+
+
+def test_pulp_model_has_the_same_size_as_ours() -> None:
+    model = dataclasses.replace(controller_model(CFG), n=12)
+    pm = build_pulp_milp(model, _horizon(12, 0, 2.0, 5400.0))
+    milp = MILPSolver(model)
+    lp = milp.highs.getLp()
+    assert len(pm.problem.variables()) == lp.num_col_
+    assert pm.problem.numConstraints() == lp.num_row_
+    n_int = sum(v.cat == "Integer" for v in pm.problem.variables())
+    assert n_int == 2 * 12
+
+
+def test_parse_cases_and_options_reject_unknown_names() -> None:
+    assert parse_cases(None) == CASES
+    assert parse_cases("mpc, baseline") == ("mpc", "baseline")
+    with pytest.raises(ValueError, match="unknown bench case"):
+        parse_cases("mpc,nonsense")
+    with pytest.raises(ValueError, match="unknown bench case"):
+        BenchOptions(cases=("fast",))
+    with pytest.raises(ValueError, match="sample_every"):
+        BenchOptions(sample_every=0)
+
+
+def _no_nan(text: str) -> None:
+    def reject(name: str) -> None:
+        raise AssertionError(f"non-finite {name} in JSON")
+
+    json.loads(text, parse_constant=reject)
+
+
+def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
+    result = run_bench(quick_options())
+    path = tmp_path / "bench.json"
+    write_json(path, result)
+    text = path.read_text()
+    _no_nan(text)
+    data = json.loads(text)
+    for key in ("commit", "machine", "versions", "cases", "comparisons", "quality",
+                "targets", "options"):
+        assert key in data
+    assert data["machine"]["cpu_count"] >= 1
+    for dist in ("highspy", "pulp"):
+        assert data["versions"][dist]
+    names = {c["name"] for c in data["cases"]}
+    assert {"mpc", "mpc_paper", "baseline", "mpc_1day_reference"} <= names
+    required = ("name", "solve_time_median_s", "solve_time_p95_s", "solve_time_max_s",
+                "closed_loop_s", "max_gap", "n_time_limit", "n_fallbacks")
+    for case in data["cases"]:
+        for key in required:
+            assert key in case, (case["name"], key)
+        assert case["peak_rss_mb"] > 0
+        assert case["closed_loop_s"] >= 0
+        if case["controller"] == "mpc":
+            assert case["solve_time_median_s"] > 0
+            assert case["n_solves"] == case["steps"] == 144
+    mpc = next(c for c in data["cases"] if c["name"] == "mpc")
+    assert mpc["max_gap"] is not None  # measured against the HiGHS bound on the sample
+    comps = {c["case"]: c for c in data["comparisons"]}
+    assert set(comps) == {"mpc", "mpc_paper"}
+    for comp in comps.values():
+        assert set(comp["stats"]) == {"shipped", "reference", "pulp_highs", "pulp_cbc"}
+        assert comp["ratio_median_time"]["pulp_highs"] > 0
+        assert comp["ratio_median_time"]["pulp_cbc"] > 0
+        for s in comp["samples"]:
+            assert s["best_bound"] is not None
+            # every solver's replayed objective respects the best dual bound
+            for key in ("shipped", "reference", "pulp_highs", "pulp_cbc"):
+                j = s[key]["objective"]
+                if j is not None:
+                    assert j >= s["best_bound"] - 1e-6 * abs(s["best_bound"]), key
+    q = data["quality"]
+    assert set(q["checks"]) == {"fridge_violation_match", "secondary_not_served_match",
+                                "objective_within_guarantee"}
+    assert all(isinstance(v, bool) for v in q["checks"].values())
+    assert q["objective_gap"]["n_samples"] == len(q["samples"]) >= 1
+    assert all(t["pass"] in (True, False, None) for t in data["targets"])
+    assert not math.isnan(data["bench_wall_s"])
+    assert np.isfinite(data["bench_process_peak_rss_mb"])
