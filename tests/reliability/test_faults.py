@@ -77,14 +77,24 @@ def test_sensor_dropouts_are_estimated_never_commanded_from_nan(exo, baseline):
     assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
 
 
-def test_frozen_sensors_older_than_the_limit_count_as_missing(exo):
+def test_frozen_sensors_older_than_the_limit_count_as_missing(exo, baseline):
     ts, m = _run(exo, sensor_stale_rate=0.05, stale_steps=12, seed=3)
+    assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
     assert m["estimated_state_steps"] > 0
-    # a reading frozen 12 steps = 2 h is older than the 30-min limit for its last 8 steps,
+    # a reading frozen 12 steps = 2 h is older than the 300-s limit from its second step,
     # and after 6 estimated steps the supervisor switches to the safe default
     assert m["safe_default_steps"] > 0
     safe = ts[ts["source"] == "safe_default"]
     assert (safe["cmd_u_s"] == 0).all()
+
+
+def test_noisy_sensors_are_used_as_read_and_the_run_degrades_gracefully(exo, baseline):
+    ts, m = _run(exo, sensor_noise_c=0.5, sensor_noise_wh=50.0, seed=5)
+    seen = ts["measured_t_fr_c"] - ts["t_fr_c"]
+    assert 0.3 < seen.std() < 0.7  # the controller saw the noise ...
+    assert m["estimated_state_steps"] == 0  # ... and plausible readings are not discarded
+    _commands_are_binary(ts)
+    assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
 
 
 def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_duty_cycle():
