@@ -224,7 +224,10 @@ class ControllerConfig(_Section):
         "priority", description="paper = lambda (1,1,1,10) exactly; priority = scaled"
     )
     controller_model: Literal["paper", "loss_aware"] = Field(
-        "paper", description="paper: eta_con = 1, no inverter loss; loss_aware: both included"
+        "loss_aware",
+        description="loss_aware: the plant's charge, discharge and inverter losses; paper: "
+        "eta_con = 1 and no inverter loss, as printed (a plan that empties the modelled "
+        "battery then empties the real one early)",
     )
     solver: Literal["dp", "hybrid", "milp"] = Field(
         "dp",

@@ -94,6 +94,8 @@ def test_pulp_model_has_the_same_size_as_ours() -> None:
 def test_parse_cases_and_options_reject_unknown_names() -> None:
     assert parse_cases(None) == CASES
     assert parse_cases("mpc, baseline") == ("mpc", "baseline")
+    assert parse_cases("mpc_hybrid") == ("mpc_hybrid",)  # extra case, only when named
+    assert "mpc_hybrid" not in CASES
     with pytest.raises(ValueError, match="unknown bench case"):
         parse_cases("mpc,nonsense")
     with pytest.raises(ValueError, match="unknown bench case"):
@@ -135,20 +137,22 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
             assert case["solve_time_median_s"] > 0
             assert case["n_solves"] == case["steps"] == 144
     mpc = next(c for c in data["cases"] if c["name"] == "mpc")
-    assert mpc["max_gap"] is not None  # measured against the HiGHS bound on the sample
+    assert mpc["max_gap"] is not None  # measured against the best J found on the sample
     comps = {c["case"]: c for c in data["comparisons"]}
     assert set(comps) == {"mpc", "mpc_paper"}
     for comp in comps.values():
-        assert set(comp["stats"]) == {"shipped", "reference", "pulp_highs", "pulp_cbc"}
+        assert set(comp["stats"]) == {"shipped", "dp_fine", "reference", "pulp_highs",
+                                      "pulp_cbc"}
         assert comp["ratio_median_time"]["pulp_highs"] > 0
         assert comp["ratio_median_time"]["pulp_cbc"] > 0
         for s in comp["samples"]:
             assert s["best_bound"] is not None
             # every solver's replayed objective respects the best dual bound
-            for key in ("shipped", "reference", "pulp_highs", "pulp_cbc"):
+            for key in ("shipped", "dp_fine", "reference", "pulp_highs", "pulp_cbc"):
                 j = s[key]["objective"]
                 if j is not None:
                     assert j >= s["best_bound"] - 1e-6 * abs(s["best_bound"]), key
+                    assert j >= s["best_objective"], key  # the best J is the least J
     q = data["quality"]
     assert set(q["checks"]) == {"fridge_violation_match", "secondary_not_served_match",
                                 "objective_within_guarantee"}

@@ -55,7 +55,7 @@ def test_reproduce_one_day_writes_everything_and_resumes(tmp_path):
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     summary = json.loads((out / "summary.json").read_text())
-    for name in ("baseline", "mpc", "mpc_paper", "mpc_loss_aware"):
+    for name in ("baseline", "mpc", "mpc_lossless", "mpc_paper"):
         for key in ("fridge_violation_h_per_day", "fridge_not_served_h_per_day",
                     "secondary_not_served_pct"):
             assert key in summary[name]

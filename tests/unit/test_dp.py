@@ -28,12 +28,13 @@ from resilient_hems.control.mpc.problem import (
     simulate_model,
 )
 
-BASE = controller_model(ScenarioConfig())
+BASE = controller_model(ScenarioConfig().updated(controller={"controller_model": "paper"}))
 LOSS_AWARE = controller_model(
     ScenarioConfig().updated(controller={"controller_model": "loss_aware"})
 )
 SECONDARY_WH = 51.33
-FINE = DPGrid(t_step_c=0.02, e_step_wh=5.0, t_coarse_step_c=0.02)
+FINE = DPGrid(t_step_c=0.02, e_step_wh=5.0, t_coarse_step_c=0.02, guide=None)
+"""One pass over the whole battery range: the grid the brute-force comparisons test."""
 
 
 def _random_inputs(rng: np.random.Generator, n: int, regime: str) -> HorizonInputs:
@@ -161,10 +162,10 @@ def test_matches_brute_force(seed, n, regime, model_kind, weights):
 
 @pytest.mark.parametrize("seed", [36, 15, 1, 2])
 def test_near_empty_battery_costs_at_most_one_secondary_step(seed):
-    """Known limitation: V jumps where the battery can just afford one more run, and linear
-    interpolation across the jump misprices states within an E cell of it (seed 36 needs
-    E resolved to 0.2 Wh above e_lo). The loss observed is one secondary step, i.e. at
-    most secondary_w N, never a hard limit."""
+    """Known limitation of any fixed grid: V jumps where the battery can just afford one
+    more run, and linear interpolation across the jump misprices states within an E cell
+    of it (seed 36 needs E resolved to 0.2 Wh above e_lo). The loss observed on a 5 Wh grid
+    is one secondary step, i.e. at most secondary_w N, never a hard limit."""
     model, inputs = _case(seed, 6, "tight", "loss_aware", "priority")
     best = _brute_force(model, inputs)
     plan = solve_dp(model, inputs, FINE)
@@ -232,6 +233,10 @@ def test_rejects_weights_that_favour_spilling():
 def test_grid_validation():
     with pytest.raises(ValueError, match="t_step_c"):
         DPGrid(t_step_c=0.0)
+    with pytest.raises(ValueError, match="guide"):
+        DPGrid(guide=(0.2, 0.0))
+    with pytest.raises(ValueError, match="tube_half_width_wh"):
+        DPGrid(tube_half_width_wh=-1.0)
     with pytest.raises(ValueError, match="dtype"):
         DPGrid(dtype="float16")  # type: ignore[arg-type]
 
@@ -253,7 +258,8 @@ def _problems(draw):
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(_problems(), st.sampled_from([DPGrid(), DPGrid(0.2, 40.0), DPGrid(dtype="float64")]))
+@given(_problems(), st.sampled_from([DPGrid(), DPGrid(0.2, 40.0, guide=None),
+                                     DPGrid(dtype="float64"), DPGrid(tube_half_width_wh=15.0)]))
 def test_plan_is_feasible_and_consistent(problem, grid):
     model, inputs = problem
     plan = solve_dp(model, inputs, grid)
@@ -289,8 +295,72 @@ def test_full_horizon_day(capsys):
     assert plan.u_s.sum() == np.count_nonzero(inputs.secondary_wh)
     assert plan.t_fr_c.max() <= model.t_hi_c + 1e-9
     assert plan.info["value_estimate"] == pytest.approx(plan.objective, rel=1e-4)
-    finer = solve_dp(model, inputs, DPGrid(0.05, 10.0))
+    finer = solve_dp(model, inputs, DPGrid(0.05, 1.25, tube_half_width_wh=500.0))
     assert plan.objective <= finer.objective + 1e-4 * abs(finer.objective)
     with capsys.disabled():
         print(f"\n[dp] N=144 day case: median {1e3 * statistics.median(times):.1f} ms, "
               f"J = {plan.objective:.4f}, states = {plan.info['n_states']:.0f}")
+
+
+GUIDE_ONLY = DPGrid(t_step_c=0.2, e_step_wh=40.0, guide=None)
+"""The default grid's guide pass on its own."""
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problems())
+def test_two_passes_never_worse_than_the_guide_alone(problem):
+    model, inputs = problem
+    guide = solve_dp(model, inputs, GUIDE_ONLY)
+    plan = solve_dp(model, inputs)
+    assert (plan.status == "optimal") >= (guide.status == "optimal")
+    if guide.status == "optimal":
+        assert plan.objective <= guide.objective + 1e-9 * (1.0 + abs(guide.objective))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problems())
+def test_a_tube_wider_than_the_battery_is_the_full_range_pass(problem):
+    """The tube pass shifts every stage's columns by its own offset; with a tube wider than
+    the battery every stage holds all columns and the pass must equal the one-pass solve on
+    the same grid (unless the guide's plan was better, which is then returned)."""
+    model, inputs = problem
+    grid = DPGrid(t_step_c=0.2, e_step_wh=20.0, guide=None)
+    full = solve_dp(model, inputs, grid)
+    tube = solve_dp(model, inputs, dataclasses.replace(grid, guide=(0.2, 40.0),
+                                                       tube_half_width_wh=1e5))
+    if tube.info["from_guide"]:
+        assert tube.objective <= full.objective + 1e-9 * (1.0 + abs(full.objective))
+    else:
+        np.testing.assert_array_equal(tube.u_fr, full.u_fr)
+        np.testing.assert_array_equal(tube.u_s, full.u_s)
+        assert tube.objective == full.objective
+        assert tube.info["value_estimate"] == pytest.approx(full.info["value_estimate"],
+                                                            rel=1e-6, abs=1e-6)
+
+
+def _irma_night() -> tuple[ControllerModel, HorizonInputs]:
+    """Step 126 of the bundled Irma week (21:00 on day 1) at the state the shipped MPC
+    reached there: the battery cannot carry every fan and light through the night, so the
+    value of the battery jumps at every "one more run" level."""
+    from resilient_hems.exogenous import build_exogenous
+
+    cfg = ScenarioConfig().updated(simulation={"days": 2.0})
+    exo = build_exogenous(cfg)
+    model = controller_model(cfg)
+    k, n = 126, model.n
+    return model, HorizonInputs(1.55, 2097.4, exo.pv_wh[k:k + n], exo.t_house_c[k:k + n],
+                                exo.secondary_wh[k:k + n])
+
+
+def test_tube_pass_removes_the_coarse_grids_cliff_error_at_night():
+    """A full-range pass at 20 Wh (the grid shipped before the tube) serves the same number
+    of fans and lights later in the night than it could, > 1 % worse in J; the shipped two
+    passes match a full-range pass at the tube's own 2.5 Wh spacing."""
+    model, inputs = _irma_night()
+    exact = solve_dp(model, inputs, DPGrid(guide=None, max_e_cells=10_000))
+    shipped = solve_dp(model, inputs)
+    old = solve_dp(model, inputs, DPGrid(e_step_wh=20.0, guide=None))
+    for plan in (exact, shipped, old):
+        _assert_feasible(model, plan)
+    assert shipped.objective <= exact.objective + 1e-3 * abs(exact.objective)
+    assert old.objective > exact.objective + 1e-2 * abs(exact.objective)

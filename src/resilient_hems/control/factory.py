@@ -8,7 +8,7 @@ from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.base import Controller
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
-from resilient_hems.control.mpc.dp import solve_dp
+from resilient_hems.control.mpc.dp import WarmDP
 from resilient_hems.control.mpc.hybrid import solve_hybrid
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import ControllerModel, controller_model
@@ -43,7 +43,7 @@ def _baseline(cfg: ScenarioConfig) -> BaselineController:
 def _mpc(cfg: ScenarioConfig, model: ControllerModel) -> MPCController:
     c = cfg.controller
     if c.solver == "dp":
-        solve: Solve = partial(solve_dp, model)
+        solve: Solve = WarmDP(model)
     else:
         milp = MILPSolver(
             model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,

@@ -1,9 +1,10 @@
 """Reproduce the paper's Irma week: both controllers on the base system (size A), the
 results table beside the paper's Table I, every time series, and the figures.
 
-Runs ``baseline`` and ``mpc`` (the default, priority-weighted MPC) plus named variants:
-``mpc_paper`` (the paper's weights exactly) and ``mpc_loss_aware`` (priority weights with
-the inverter and battery losses in the controller model). Each run's time series is
+Runs ``baseline`` and ``mpc`` (the default MPC: priority weights, the inverter and battery
+losses in the controller model) plus named variants: ``mpc_lossless`` (priority weights,
+the paper's lossless controller model) and ``mpc_paper`` (the paper's formulation exactly:
+its weights and its lossless model). Each run's time series is
 written as soon as it finishes, so an interrupted reproduction keeps what it computed,
 and a rerun into the same folder reuses finished runs whose configuration matches.
 """
@@ -55,8 +56,8 @@ class Variant:
 VARIANTS = (
     Variant("baseline", "baseline", {}),
     Variant("mpc", "mpc", {}),
-    Variant("mpc_paper", "mpc", {"weights": "paper"}),
-    Variant("mpc_loss_aware", "mpc", {"controller_model": "loss_aware"}),
+    Variant("mpc_lossless", "mpc", {"controller_model": "paper"}),
+    Variant("mpc_paper", "mpc", {"weights": "paper", "controller_model": "paper"}),
 )
 
 ProgressFactory = Callable[[str, int], Progress]

@@ -73,7 +73,7 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -99,23 +99,40 @@ class DPGrid:
 
     ``t_step_c`` is the temperature spacing on [t_lo, t_hi + t_fine_margin_c]; above it the
     spacing is ``t_coarse_step_c`` (up to max(T0, max T_house), which bounds every reachable
-    temperature). ``e_step_wh`` is the battery spacing on [e_lo, e_hi], widened where
-    more than ``max_e_cells`` cells would be needed (large batteries). ``dtype`` is the
-    float type of the value arrays: float32 is about twice as fast and, with the offsets
-    described in the module docstring, resolves the objective to ~1e-4 near good states.
+    temperature). ``e_step_wh`` is the battery spacing.
+
+    With ``guide`` = (t_step_c, e_step_wh) the solve takes two passes: a guide pass on that
+    coarser grid over the whole battery range, then a pass on this grid restricted to a tube
+    of +- ``tube_half_width_wh`` around the guide plan's battery trajectory (cells outside
+    the tube count as infeasible, so the plan is always a feasible one of this grid, and the
+    better of the two plans is returned). With ``guide = None`` one pass covers the whole
+    range, with the spacing widened where more than ``max_e_cells`` cells would be needed.
+    ``dtype`` is the float type of the value arrays: float32 is about twice as fast and,
+    with the offsets described in the module docstring, resolves the objective to ~1e-4
+    near good states.
     """
 
     t_step_c: float = 0.1
-    e_step_wh: float = 20.0
-    t_fine_margin_c: float = 2.0
-    t_coarse_step_c: float = 1.0
+    e_step_wh: float = 1.25
+    t_fine_margin_c: float = 1.0
+    t_coarse_step_c: float = 4.0
     dtype: Literal["float32", "float64"] = "float32"
+    guide: tuple[float, float] | None = (0.2, 40.0)
+    tube_half_width_wh: float = 200.0
     max_e_cells: int = 432  # 5400 - 1080 Wh at 10 Wh; beyond it the spacing grows
 
     def __post_init__(self) -> None:
-        for name in ("t_step_c", "e_step_wh", "t_coarse_step_c"):
+        for name in ("t_step_c", "e_step_wh", "t_coarse_step_c", "tube_half_width_wh"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DPGrid.{name} must be positive, got {getattr(self, name)}")
+        if self.guide is not None and not (
+            len(self.guide) == 2 and all(x > 0 for x in self.guide)
+        ):
+            raise ValueError(
+                f"DPGrid.guide must be None or two positive spacings, got {self.guide!r}"
+            )
+        if self.max_e_cells < 1:
+            raise ValueError(f"DPGrid.max_e_cells must be >= 1, got {self.max_e_cells}")
         if not self.t_fine_margin_c >= 0:
             raise ValueError(f"DPGrid.t_fine_margin_c must be >= 0, got {self.t_fine_margin_c}")
         if self.dtype not in ("float32", "float64"):
@@ -155,14 +172,14 @@ def _check(model: ControllerModel, inputs: HorizonInputs) -> None:
             raise ValueError(f"inputs.{name} has fewer than N = {model.n} entries")
 
 
-# An action: (u_fr, u_s, fast, net, cap, shift, cost)
+# An action: (u_fr, u_s, fast, net, cap, delta, cost)
 #   net   PV minus load at the battery bus [Wh]; cap: charge cap of the mode [Wh]
-#   shift E successor shift in grid cells (before clipping at e_hi)
+#   delta battery change [Wh] before clipping at e_hi
 #   cost  gamma, fast and secondary terms when not clipped
 _Action = tuple[int, int, bool, float, float, float, float]
 
 
-def _actions(model: ControllerModel, inputs: HorizonInputs, he: float) -> list[list[_Action]]:
+def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[_Action]]:
     """The distinct actions of every stage that pass the step limits on Gamma."""
     w, n, unit = model.weights, model.n, model.charge_unit_wh
     normal = min(1.0, model.gamma_max) * unit
@@ -191,69 +208,63 @@ def _actions(model: ControllerModel, inputs: HorizonInputs, he: float) -> list[l
                         c = min(net, fast_cap)
                         modes.append((True, fast_cap, eta_c * c, c / unit))
                 for fast, cap, delta, gamma in modes:
-                    shift = delta / he
-                    if abs(shift - round(shift)) < _SNAP:
-                        shift = float(round(shift))
                     cost = w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0) - reward * u_s
-                    acts.append((u_fr, u_s, fast, net, cap, shift, cost))
+                    acts.append((u_fr, u_s, fast, net, cap, delta, cost))
         out.append(acts)
     return out
 
 
-def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGrid()) -> Plan:
-    """Minimise the MPC objective by dynamic programming (see the module docstring).
+@dataclass
+class _Stages:
+    """What every pass shares: the T grid and its successors, the actions, the offsets."""
 
-    Returns a Plan rolled out by ``simulate_model`` from the chosen decisions, with
-    ``objective`` its exact J and ``info`` = {"value_estimate": V_0(T0, E0) from the grid,
-    "n_states": grid cells evaluated, "n_t", "n_e": grid sizes}. ``status`` is "optimal",
-    or "infeasible" if at some step no action respects the hard limits (the plan then takes
-    the least violating action there).
-    """
-    t_start = time.perf_counter()
-    _check(model, inputs)
-    w, n = model.weights, model.n
-    dt = np.dtype(grid.dtype)
+    model: ControllerModel
+    inputs: HorizonInputs
+    dtype: np.dtype
+    tg: np.ndarray
+    t_idx: np.ndarray  # (n, 2, nt): cell of the T successor of each row per (k, u_fr)
+    t_wt: np.ndarray  # its interpolation weight
+    first_ok: np.ndarray  # (n, 2): first row whose successor stays above t_lo
+    slack: np.ndarray  # (n, nt): slack cost of landing on each row from stage k
+    rows: np.ndarray  # (n + 1, 2): reachable rows per stage
+    acts: list[list[_Action]]
+    has_u: list[list[bool]]
+    offsets: list[float]  # O_k of the module docstring
+
+
+@dataclass(frozen=True)
+class _EWindows:
+    """Battery grid of one pass: nodes e_lo + step_wh * c, c = 0..cells; stage k holds
+    the columns lo[k]..hi[k]."""
+
+    step_wh: float
+    cells: int
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid) -> _Stages:
+    n, w = model.n, model.weights
     a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
-    t_lo, t_hi, e_lo, e_hi = model.t_lo_c, model.t_hi_c, model.e_lo_wh, model.e_hi_wh
     t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
     sec_on = np.asarray(inputs.secondary_wh, dtype=float)[:n] > 0
-    t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
-
-    # ---- grids and actions -------------------------------------------------------------
+    t0 = float(inputs.t_fr0_c)
+    dt = np.dtype(grid.dtype)
     tg = _t_grid(model, grid, max(t0, float(t_house.max())))
     nt = len(tg)
-    # a large battery would make the grid (and memory) grow without bound: cap the cells
-    m_e = max(1, min(math.ceil((e_hi - e_lo) / grid.e_step_wh - 1e-9), grid.max_e_cells))
-    he = (e_hi - e_lo) / m_e
-    eg = e_lo + he * np.arange(m_e + 1)
-    acts = _actions(model, inputs, he)
-    shifts = [a[5] for stage in acts for a in stage] or [0.0]
-    # Row layout: pl pad cells, the m_e + 1 grid cells, ph pad cells (pads hold _BIG).
-    pl = max(0, math.ceil(-min(shifts))) + 2
-    ph = max(0, math.ceil(max(shifts))) + 2
-    width = pl + m_e + 1 + ph
-    col_e_hi = pl + m_e
-    e_row = np.zeros(width)
-    e_row[pl:col_e_hi + 1] = -w.battery * eg
-    e_tile = np.tile(e_row, nt).astype(dt)
-    # offsets O_k: the secondary rewards from step k on (their best case)
-    off = np.where(sec_on, -w.secondary * model.time_weights, 0.0)
-    off_l = off.tolist()
-
-    # T successors of every grid row per stage and u_fr: cell index, weight, feasibility
     tp = a_f * tg[None, None, :] + (b_on * np.arange(2.0))[None, :, None] + (
         d_f * t_house
     )[:, None, None]
     pos = np.clip(tp, tg[0], tg[-1])
     t_idx = np.clip(np.searchsorted(tg, pos, side="right") - 1, 0, nt - 2)
     t_wt = ((pos - tg[t_idx]) / (tg[t_idx + 1] - tg[t_idx])).astype(dt)
-    t_ok = tp >= t_lo - _TOL_T
+    t_ok = tp >= model.t_lo_c - _TOL_T
     first_ok = np.where(t_ok.any(axis=2), t_ok.argmax(axis=2), nt)  # tp increases with T
-    # slack cost of landing on each row from stage k (weight N - k)
-    slack = (w.zeta * model.time_weights[:, None] * np.maximum(tg - t_hi, 0.0)).astype(dt)
+    slack = (w.zeta * model.time_weights[:, None] * np.maximum(tg - model.t_hi_c, 0.0)
+             ).astype(dt)
+    acts = _actions(model, inputs)
     has_u = [[any(a[0] == u for a in stage) for u in (0, 1)] for stage in acts]
-
-    # ---- reachable rows per stage (closed under the dynamics) --------------------------
+    # reachable rows per stage (closed under the dynamics)
     rows = np.empty((n + 1, 2), dtype=int)
     i0 = min(max(bisect.bisect_right(tg.tolist(), t0) - 1, 0), nt - 2)
     rows[0] = (i0, i0 + 1)
@@ -266,99 +277,148 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
                 lo_i = min(lo_i, t_idx[k, u, fr])
                 hi_i = max(hi_i, t_idx[k, u, r1] + 1)
         rows[k + 1] = (lo_i, hi_i) if hi_i >= 0 else (r0, r1)
+    offsets = np.where(sec_on, -w.secondary * model.time_weights, 0.0).tolist()
+    return _Stages(model, inputs, dt, tg, t_idx, t_wt, first_ok, slack, rows, acts, has_u,
+                   offsets)
 
-    # ---- backward pass -----------------------------------------------------------------
-    stored: list[np.ndarray] = [np.empty((0, 0), dtype=dt)] * (n + 1)
-    r0, r1 = rows[n]
-    v = e_tile[r0 * width:(r1 + 1) * width].reshape(-1, width).copy()
-    v += slack[n - 1, r0:r1 + 1, None]
-    _reset_pads(v, pl, ph)
-    stored[n] = v
-    n_states = v.shape[0] * (m_e + 1)
-    gamma_clip = (e_hi - eg) / (model.eta_charge * model.charge_unit_wh)
+
+def _full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> _EWindows:
+    span = model.e_hi_wh - model.e_lo_wh
+    cells = max(1, min(math.ceil(span / step_wh - 1e-9), max_cells))
+    n1 = model.n + 1
+    return _EWindows(span / cells, cells, np.zeros(n1, dtype=int), np.full(n1, cells))
+
+
+def _tube_windows(model: ControllerModel, step_wh: float, half_wh: float,
+                  e_path: np.ndarray) -> _EWindows:
+    """Columns within +- half_wh of the battery path (E(0), E(1), ..., E(N))."""
+    span = model.e_hi_wh - model.e_lo_wh
+    cells = max(1, math.ceil(span / step_wh - 1e-9))
+    he = span / cells
+    x = (np.asarray(e_path, dtype=float) - model.e_lo_wh) / he
+    lo = np.clip(np.floor(x - half_wh / he), 0, cells - 1).astype(int)
+    hi = np.clip(np.ceil(x + half_wh / he), lo + 1, cells).astype(int)
+    return _EWindows(he, cells, lo, hi)
+
+
+def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
+    """S_k on every stage's window (module docstring); cells outside a window are
+    infeasible for the pass."""
+    model, n, dt = st.model, st.model.n, st.dtype
+    w = model.weights
+    he, m_e, lo, hi = ew.step_wh, ew.cells, ew.lo, ew.hi
+    e_nodes = model.e_lo_wh + he * np.arange(m_e + 1)
+    gamma_clip = (model.e_hi_wh - e_nodes) / (model.eta_charge * model.charge_unit_wh)
     clip_base = w.gamma * gamma_clip + w.fast * np.maximum(gamma_clip - 1.0, 0.0)
+
+    def e_term(k: int) -> np.ndarray:
+        return (-w.battery * e_nodes[lo[k]:hi[k] + 1]).astype(dt)
+
+    stored: list[np.ndarray] = [np.empty((0, 0), dtype=dt)] * (n + 1)
+    r0, r1 = st.rows[n]
+    v = np.empty((r1 - r0 + 1, hi[n] - lo[n] + 1), dtype=dt)
+    v[:] = e_term(n)
+    v += st.slack[n - 1, r0:r1 + 1, None]
+    stored[n] = v
     for k in range(n - 1, -1, -1):
-        r0, r1 = rows[k]
-        r0n = rows[k + 1, 0]
+        r0, r1 = st.rows[k]
+        r0n = st.rows[k + 1, 0]
         sn = stored[k + 1]
+        wn, wk = sn.shape[1], hi[k] - lo[k] + 1
         dn = sn[1:] - sn[:-1]
-        best = np.full((r1 - r0 + 1, width), _BIG, dtype=dt)
+        best = np.full((r1 - r0 + 1, wk), _BIG, dtype=dt)
+        buf = np.empty_like(best)
+        dm = int(lo[k] - lo[k + 1])
         reward = w.secondary * (n - k)
-        off_k = off_l[k]
+        off_k = st.offsets[k]
+        clip_reaches = hi[k + 1] == m_e
         for u in (0, 1):
-            fr = max(r0, first_ok[k, u])
-            if not has_u[k][u] or fr > r1:
+            fr = max(r0, st.first_ok[k, u])
+            if not st.has_u[k][u] or fr > r1:
                 continue
-            il = t_idx[k, u, fr:r1 + 1] - r0n
+            il = st.t_idx[k, u, fr:r1 + 1] - r0n
             g = np.take(sn, il, axis=0)
             corr = np.take(dn, il, axis=0)
-            corr *= t_wt[k, u, fr:r1 + 1, None]
+            corr *= st.t_wt[k, u, fr:r1 + 1, None]
             g += corr
-            gf = g.ravel()
-            dg = gf[1:] - gf[:-1]
+            dg = g[:, 1:] - g[:, :-1]
             bsub = best[fr - r0:]
-            bf = bsub.ravel()
-            size = bf.size
-            tmp = corr.ravel()[: size - pl - ph]
-            dst = bf[pl:size - ph]
+            nr = bsub.shape[0]
             clips = []
-            for a in acts[k]:
+            for a in st.acts[k]:
                 if a[0] != u:
                     continue
-                s = a[5]
+                s = a[5] / he
+                if abs(s - round(s)) < _SNAP:
+                    s = float(round(s))
                 c = a[6] - off_k
                 m = math.floor(s)
                 f = s - m
-                src = slice(pl + m, size - ph + m)
-                if f > 0.0:
-                    np.multiply(dg[src], f, out=tmp)
-                    tmp += gf[src]
-                    if c != 0.0:
-                        tmp += c
-                    np.minimum(dst, tmp, out=dst)
-                elif c != 0.0:
-                    np.add(gf[src], c, out=tmp)
-                    np.minimum(dst, tmp, out=dst)
-                else:
-                    np.minimum(dst, gf[src], out=dst)
-                if s > 0.0:  # cells whose charge is clipped at e_hi
+                mm = m + dm
+                j0 = max(0, -mm)
+                j1 = min(wk, wn - mm - (1 if f > 0.0 else 0))
+                if j1 > j0:
+                    dst = bsub[:, j0:j1]
+                    src = g[:, j0 + mm:j1 + mm]
+                    tmp = buf[:nr, :j1 - j0]
+                    if f > 0.0:
+                        np.multiply(dg[:, j0 + mm:j1 + mm], f, out=tmp)
+                        tmp += src
+                        if c != 0.0:
+                            tmp += c
+                        np.minimum(dst, tmp, out=dst)
+                    elif c != 0.0:
+                        np.add(src, c, out=tmp)
+                        np.minimum(dst, tmp, out=dst)
+                    else:
+                        np.minimum(dst, src, out=dst)
+                if s > 0.0 and clip_reaches:  # cells whose charge is clipped at e_hi
                     clips.append((max(0, math.ceil(m_e - s - 1e-12)), -reward * a[1] - off_k))
             if clips:
                 # clipped cells land on e_hi with Gamma = (e_hi - E) / (eta_c E_c)
-                j_min = min(jc for jc, _ in clips)
-                q = clip_base[j_min:].copy()
-                q += [min([c for jc, c in clips if jc <= j] or [_BIG])
-                      for j in range(j_min, m_e + 1)]
-                blk = bsub[:, pl + j_min:col_e_hi + 1]
-                np.minimum(blk, g[:, col_e_hi, None] + q.astype(dt)[None, :], out=blk)
-        best.ravel()[:] += e_tile[r0 * width:(r1 + 1) * width]
+                j_min = max(min(jc for jc, _ in clips), int(lo[k]))
+                if j_min <= hi[k]:
+                    q = clip_base[j_min:hi[k] + 1].copy()
+                    q += [min([c for jc, c in clips if jc <= j] or [_BIG])
+                          for j in range(j_min, hi[k] + 1)]
+                    blk = bsub[:, j_min - lo[k]:]
+                    np.minimum(blk, g[:, m_e - lo[k + 1], None] + q.astype(dt)[None, :],
+                               out=blk)
+        best += e_term(k)
         if k > 0:
-            best += slack[k - 1, r0:r1 + 1, None]
-        _reset_pads(best, pl, ph)
+            best += st.slack[k - 1, r0:r1 + 1, None]
         stored[k] = best
-        n_states += best.shape[0] * (m_e + 1)
+    return stored
 
-    # ---- forward pass from the measured state ------------------------------------------
-    tgl = tg.tolist()
+
+def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Decisions from the measured state: at each step the action minimising stage cost +
+    interpolated S_{k+1} at the exact successor."""
+    model, inputs, n = st.model, st.inputs, st.model.n
+    w = model.weights
+    a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
+    e_lo, e_hi, t_lo = model.e_lo_wh, model.e_hi_wh, model.t_lo_c
+    eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
+    tgl = st.tg.tolist()
     u_fr = np.zeros(n)
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     feasible = True
-    t_cur, e_cur = t0, e0
-    eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
+    t_cur, e_cur = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
     e_fr = model.fridge_energy_wh
     pv_l = np.asarray(inputs.pv_wh, dtype=float)[:n].tolist()
     sec_l = np.asarray(inputs.secondary_wh, dtype=float)[:n].tolist()
-    th_l = t_house.tolist()
+    th_l = np.asarray(inputs.t_house_c, dtype=float)[:n].tolist()
     for k in range(n):
         sn = stored[k + 1]
-        r0n, r1n = rows[k + 1]
+        r0n, r1n = st.rows[k + 1]
         t_next = (a_f * t_cur + d_f * th_l[k], a_f * t_cur + b_on + d_f * th_l[k])
         t_pos = [_locate_t(tgl, tn, r0n, r1n) for tn in t_next]
         head = max(e_hi - e_cur, 0.0) / eta_c
         best_key = None
         choice = None
-        for a in acts[k]:
+        for a in st.acts[k]:
             u, _, _, net, cap, _, cost = a
             if net >= 0:
                 charge = min(net, cap, head)
@@ -371,9 +431,8 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
             else:
                 en = e_cur + net / eta_d
                 viol = max(e_lo - _TOL_E - en, 0.0) / unit
-            tn = t_next[u]
-            viol += max(t_lo - _TOL_T - tn, 0.0)
-            cost += _interp(sn, t_pos[u], (en - e_lo) / he, pl, m_e)
+            viol += max(t_lo - _TOL_T - t_next[u], 0.0)
+            cost += _interp(sn, t_pos[u], (en - e_lo) / ew.step_wh - ew.lo[k + 1])
             key = (viol > 0.0, viol, cost)
             if best_key is None or key < best_key:
                 best_key, choice = key, a
@@ -392,30 +451,151 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
         else:
             e_cur = e_cur + net / eta_d
         t_cur = t_next[u_k]
+    return u_fr, u_s, fast, feasible
 
+
+@dataclass
+class _Pass:
+    plan: Plan
+    fast: np.ndarray
+    value_estimate: float
+    n_states: int
+    n_rows: int
+    n_cols: int
+
+
+def _run_pass(st: _Stages, ew: _EWindows, beam_width: int = 0) -> _Pass:
+    model, inputs = st.model, st.inputs
+    stored = _backward(st, ew)
+    u_fr, u_s, fast, feasible = _forward(st, ew, stored)
     gamma, t_fr, e_bat, ok = simulate_model(model, inputs, u_fr, u_s, fast)
-    obj = objective(model, u_s, gamma, t_fr, e_bat)
-    r0, r1 = rows[0]
-    v0 = _interp(stored[0], _locate_t(tgl, t0, r0, r1), (e0 - e_lo) / he, pl, m_e)
-    v0 += w.battery * e0 + float(off.sum())
-    return Plan(
-        u_fr=u_fr,
-        u_s=u_s,
-        gamma=gamma,
-        t_fr_c=t_fr,
-        e_bat_wh=e_bat,
-        objective=obj,
+    if beam_width > 0:
+        b_fr, b_s, b_fast, b_ok = _beam(st, ew, stored, beam_width)
+        if b_ok:
+            bg, bt, be, bok = simulate_model(model, inputs, b_fr, b_s, b_fast)
+            if bok.all() and (not (feasible and ok.all()) or objective(
+                    model, b_s, bg, bt, be) < objective(model, u_s, gamma, t_fr, e_bat)):
+                u_fr, u_s, fast, feasible = b_fr, b_s, b_fast, True
+                gamma, t_fr, e_bat, ok = bg, bt, be, bok
+    r0, r1 = st.rows[0]
+    t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
+    v0 = _interp(stored[0], _locate_t(st.tg.tolist(), t0, r0, r1),
+                 (e0 - model.e_lo_wh) / ew.step_wh - ew.lo[0])
+    v0 += model.weights.battery * e0 + float(sum(st.offsets))
+    plan = Plan(
+        u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
+        objective=objective(model, u_s, gamma, t_fr, e_bat),
         status="optimal" if feasible and bool(ok.all()) else "infeasible",
         gap=0.0,
-        solve_time_s=time.perf_counter() - t_start,
-        info={"value_estimate": v0, "n_states": float(n_states), "n_t": float(nt),
-              "n_e": float(m_e + 1)},
     )
+    return _Pass(plan, fast, v0, sum(int(s.size) for s in stored), *stored[0].shape)
 
 
-def _reset_pads(v: np.ndarray, pl: int, ph: int) -> None:
-    v[:, :pl] = _BIG
-    v[:, v.shape[1] - ph:] = _BIG
+def _rank(p: _Pass) -> tuple[bool, float]:
+    return (p.plan.status != "optimal", p.plan.objective)
+
+
+def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGrid(),
+             guide_path: np.ndarray | None = None) -> Plan:
+    """Minimise the MPC objective by dynamic programming (see the module docstring).
+
+    ``guide_path`` (battery energy at stages 0..N) centres the tube instead of a guide pass
+    (see :class:`WarmDP`); it is ignored when ``grid.guide`` is None.
+
+    Returns a Plan rolled out by ``simulate_model`` from the chosen decisions, with
+    ``objective`` its exact J and ``info`` = {"value_estimate": V_0(T0, E0) from the grid
+    of the pass that made the plan, "n_states": grid cells evaluated over all passes,
+    "n_t", "n_e": rows and columns of the chosen pass at stage 0, "from_guide": 1 if the
+    guide pass's plan was the best one, "n_passes": passes run}. ``status`` is "optimal",
+    or "infeasible" if at some step no action respects the hard limits (the plan then
+    takes the least violating action there).
+    """
+    t_start = time.perf_counter()
+    _check(model, inputs)
+    st = _stages(model, inputs, grid)
+    if grid.guide is None:
+        best = _run_pass(st, _full_windows(model, grid.e_step_wh, grid.max_e_cells))
+        n_states, from_guide, n_passes = best.n_states, False, 1
+    else:
+        # a tube that binds (the plan runs along its edge) may hide a better plan: re-centre
+        # it on a guide pass (if it followed a warm start), then on the plan, twice as wide
+        passes: list[tuple[bool, _Pass]] = []  # (is the guide pass, pass)
+        path, half, warm = guide_path, grid.tube_half_width_wh, guide_path is not None
+        for _ in range(3):
+            if path is None:
+                passes.append((True, _guide_pass(model, inputs, grid)))
+                path = _battery_path(inputs, passes[-1][1].plan)
+            windows = _tube_windows(model, grid.e_step_wh, half, path)
+            tube = _run_pass(st, windows)
+            passes.append((False, tube))
+            if not _binds(model, windows, _battery_path(inputs, tube.plan)):
+                break
+            if warm:
+                path, warm = None, False
+            else:
+                path, half = _battery_path(inputs, tube.plan), 2.0 * half
+        from_guide, best = min(passes, key=lambda gp: _rank(gp[1]))
+        n_states = sum(p.n_states for _, p in passes)
+        n_passes = len(passes)
+    plan = best.plan
+    plan.solve_time_s = time.perf_counter() - t_start
+    plan.info = {"value_estimate": best.value_estimate, "n_states": float(n_states),
+                 "n_t": float(best.n_rows), "n_e": float(best.n_cols),
+                 "from_guide": float(from_guide), "n_passes": float(n_passes)}
+    return plan
+
+
+def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid) -> _Pass:
+    assert grid.guide is not None
+    g_t, g_e = grid.guide
+    coarse = replace(grid, t_step_c=g_t, t_coarse_step_c=max(g_t, grid.t_coarse_step_c))
+    return _run_pass(_stages(model, inputs, coarse), _full_windows(model, g_e, grid.max_e_cells))
+
+
+def _battery_path(inputs: HorizonInputs, plan: Plan) -> np.ndarray:
+    """E at stages 0..N: the measured energy, then the plan's."""
+    return np.concatenate(([float(inputs.e_bat0_wh)], plan.e_bat_wh))
+
+
+def _binds(model: ControllerModel, windows: _EWindows, path: np.ndarray) -> bool:
+    """Whether the path comes within two cells of a tube edge that is not a battery limit."""
+    x = (path - model.e_lo_wh) / windows.step_wh
+    lo, hi = windows.lo, windows.hi
+    low = (lo > 0) & (x < lo + 2.0)
+    high = (hi < windows.cells) & (x > hi - 2.0)
+    return bool(np.any((low | high)[1:]))
+
+
+class WarmDP:
+    """``solve_dp`` for a closed loop: each solve centres its tube on the previous plan's
+    battery path, one step on and offset to the measured energy, instead of running the
+    guide pass (which costs about a third of a solve). The guide pass still runs for the
+    first solve, after a solve without an optimal plan, and when the measured energy is
+    more than half a tube away from what the previous plan predicted for this step.
+    ``cold`` solves without the warm start (for horizons that do not follow each other)."""
+
+    def __init__(self, model: ControllerModel, grid: DPGrid = DPGrid()):
+        self.model, self.grid = model, grid
+        self._last: Plan | None = None
+
+    def __call__(self, inputs: HorizonInputs) -> Plan:
+        plan = solve_dp(self.model, inputs, self.grid, self._guide(inputs))
+        self._last = plan if plan.status == "optimal" else None
+        return plan
+
+    def cold(self, inputs: HorizonInputs) -> Plan:
+        return solve_dp(self.model, inputs, self.grid)
+
+    def _guide(self, inputs: HorizonInputs) -> np.ndarray | None:
+        last, m = self._last, self.model
+        if last is None or self.grid.guide is None:
+            return None
+        e0 = float(inputs.e_bat0_wh)
+        offset = e0 - float(last.e_bat_wh[0])
+        if abs(offset) > self.grid.tube_half_width_wh / 2:
+            return None
+        ahead = np.append(last.e_bat_wh[1:], last.e_bat_wh[-1]) + offset
+        return np.concatenate(([e0], np.clip(ahead, m.e_lo_wh, m.e_hi_wh)))
 
 
 def _locate_t(tgl: list[float], t: float, r0: int, r1: int) -> tuple[int, float]:
@@ -425,12 +605,104 @@ def _locate_t(tgl: list[float], t: float, r0: int, r1: int) -> tuple[int, float]
     return i - r0, min(max(wt, 0.0), 1.0)
 
 
-def _interp(v: np.ndarray, t_pos: tuple[int, float], x: float, pl: int, m_e: int) -> float:
-    """Bilinear interpolation of a stage array at (t_pos, E cell position x), clamped."""
+def _interp(v: np.ndarray, t_pos: tuple[int, float], x: float) -> float:
+    """Bilinear interpolation of a stage array at (t_pos, local E cell position x); a
+    position outside the array's columns (beyond rounding) is outside the pass: _BIG."""
+    last = v.shape[1] - 1
+    if x < -1e-6 or x > last + 1e-6:
+        return _BIG
     i, wt = t_pos
-    j = min(max(math.floor(x), 0), m_e - 1)
+    j = min(max(math.floor(x), 0), last - 1)
     we = min(max(x - j, 0.0), 1.0)
-    j += pl
     row0 = float(v[i, j]) + we * (float(v[i, j + 1]) - float(v[i, j]))
     row1 = float(v[i + 1, j]) + we * (float(v[i + 1, j + 1]) - float(v[i + 1, j]))
     return row0 + wt * (row1 - row0)
+
+
+def _beam(st: _Stages, ew: _EWindows, stored: list[np.ndarray], width: int
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Decisions by a beam search over exact states: every stage keeps the ``width``
+    partial plans with the lowest exact cost so far + interpolated S_{k+1}, and the plan
+    with the lowest exact J at the end wins."""
+    model, inputs, n = st.model, st.inputs, st.model.n
+    w = model.weights
+    a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
+    e_lo, e_hi, t_lo, t_hi = model.e_lo_wh, model.e_hi_wh, model.t_lo_c, model.t_hi_c
+    eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
+    th = np.asarray(inputs.t_house_c, dtype=float)[:n]
+    tw = model.time_weights
+    t = np.array([float(inputs.t_fr0_c)])
+    e = np.array([float(inputs.e_bat0_wh)])
+    h = np.zeros(1)
+    parents: list[np.ndarray] = []
+    choices: list[np.ndarray] = []
+    for k in range(n):
+        acts = st.acts[k]
+        if not acts:
+            return np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool), False
+        u = np.array([a[0] for a in acts], dtype=float)
+        us = np.array([a[1] for a in acts], dtype=float)
+        net = np.array([a[3] for a in acts])
+        cap = np.array([a[4] for a in acts])
+        cost = np.array([a[6] for a in acts])
+        tn = a_f * t[:, None] + b_on * u[None, :] + d_f * th[k]
+        charging = net >= 0
+        head = np.maximum(e_hi - e, 0.0)[:, None] / eta_c
+        charge = np.minimum(np.minimum(net, cap)[None, :], head)
+        clipped = charging[None, :] & (charge < np.minimum(net, cap)[None, :])
+        gamma = charge / unit
+        c = np.where(clipped, w.gamma * gamma + w.fast * np.maximum(gamma - 1.0, 0.0)
+                     - w.secondary * (n - k) * us[None, :], cost[None, :])
+        en = np.where(charging[None, :], e[:, None] + eta_c * charge,
+                      e[:, None] + (net / eta_d)[None, :])
+        ok = (tn >= t_lo - _TOL_T) & (en >= e_lo - _TOL_E)
+        li, ai = np.nonzero(ok)
+        if li.size == 0:
+            return np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool), False
+        tn, en, c = tn[li, ai], en[li, ai], c[li, ai]
+        hn = h[li] + c + w.zeta * tw[k] * np.maximum(tn - t_hi, 0.0) - w.battery * en
+        # drop near-duplicate states (the same runs in another order), keeping the cheapest
+        key = np.round(tn * 1e4) * 1e9 + np.round(en * 1e2)
+        order = np.lexsort((hn, key))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = key[order[1:]] != key[order[:-1]]
+        keep = order[first]
+        tn, en, hn, li, ai = tn[keep], en[keep], hn[keep], li[keep], ai[keep]
+        if k < n - 1 and tn.size > width:
+            score = hn + _interp_many(st, ew, stored[k + 1], k + 1, tn, en)
+            top = np.argpartition(score, width)[:width]
+            tn, en, hn, li, ai = tn[top], en[top], hn[top], li[top], ai[top]
+        parents.append(li)
+        choices.append(ai)
+        t, e, h = tn, en, hn
+    best = int(np.argmin(h))
+    u_fr = np.zeros(n)
+    u_s = np.zeros(n)
+    fast = np.zeros(n, dtype=bool)
+    for k in range(n - 1, -1, -1):
+        a = st.acts[k][int(choices[k][best])]
+        u_fr[k], u_s[k], fast[k] = a[0], a[1], a[2]
+        best = int(parents[k][best])
+    return u_fr, u_s, fast, True
+
+
+def _interp_many(st: _Stages, ew: _EWindows, s_next: np.ndarray, k1: int, t: np.ndarray,
+                 e: np.ndarray) -> np.ndarray:
+    """S_{k1} + the landing terms it holds, i.e. V_{k1} + const, at exact states (t, e);
+    states outside the pass's window get _BIG."""
+    model, tg = st.model, st.tg
+    r0, r1 = st.rows[k1]
+    i = np.clip(np.searchsorted(tg, t, side="right") - 1, r0, r1 - 1)
+    wt = np.clip((t - tg[i]) / (tg[i + 1] - tg[i]), 0.0, 1.0)
+    i -= r0
+    x = (e - model.e_lo_wh) / ew.step_wh - ew.lo[k1]
+    last = s_next.shape[1] - 1
+    j = np.clip(np.floor(x).astype(int), 0, last - 1)
+    we = np.clip(x - j, 0.0, 1.0)
+    v0 = s_next[i, j] + we * (s_next[i, j + 1] - s_next[i, j])
+    v1 = s_next[i + 1, j] + we * (s_next[i + 1, j + 1] - s_next[i + 1, j])
+    v = v0 + wt * (v1 - v0)
+    # S holds -battery E and the slack of landing: remove them, the beam's cost has them
+    v += model.weights.battery * e
+    v -= model.weights.zeta * model.time_weights[k1 - 1] * np.maximum(t - model.t_hi_c, 0.0)
+    return np.where((x < -1e-6) | (x > last + 1e-6), _BIG, v)
