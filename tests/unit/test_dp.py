@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.mpc.dp import DPGrid, solve_dp
+from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
 from resilient_hems.control.mpc.problem import (
     PAPER,
     ControllerModel,
@@ -364,3 +364,56 @@ def test_tube_pass_removes_the_coarse_grids_cliff_error_at_night():
         _assert_feasible(model, plan)
     assert shipped.objective <= exact.objective + 1e-3 * abs(exact.objective)
     assert old.objective > exact.objective + 1e-2 * abs(exact.objective)
+
+
+def _next_horizon(model: ControllerModel, inputs: HorizonInputs, plan, k: int = 126
+                  ) -> HorizonInputs:
+    """The horizon one step later, at the state the plan predicted (a perfect plant)."""
+    from resilient_hems.exogenous import build_exogenous
+
+    exo = build_exogenous(ScenarioConfig().updated(simulation={"days": 2.0}))
+    n = model.n
+    return HorizonInputs(float(plan.t_fr_c[0]), float(plan.e_bat_wh[0]),
+                         exo.pv_wh[k + 1:k + 1 + n], exo.t_house_c[k + 1:k + 1 + n],
+                         exo.secondary_wh[k + 1:k + 1 + n])
+
+
+def test_warm_start_follows_the_previous_plan_and_skips_the_guide_pass():
+    model, inputs = _irma_night()
+    warm = WarmDP(model)
+    first = warm(inputs)
+    cold_first = solve_dp(model, inputs)
+    np.testing.assert_array_equal(first.u_s, cold_first.u_s)  # nothing to follow yet
+    assert first.info["n_passes"] >= 2  # the guide pass ran
+    nxt = _next_horizon(model, inputs, first)
+    second = warm(nxt)
+    _assert_feasible(model, second)
+    _assert_consistent(model, nxt, second)
+    assert second.info["n_passes"] == 1 and second.info["from_guide"] == 0
+    # Bellman: the rest of the first plan is a feasible plan for the next horizon (but for
+    # its last step), so continuing it cannot beat the warm solve by more than the grid's
+    # error; and the warm solve matches the cold one within that error.
+    cold = solve_dp(model, nxt)
+    assert second.objective <= cold.objective + 2e-3 * abs(cold.objective)
+
+
+def test_warm_start_falls_back_to_the_guide_pass_when_the_state_jumps():
+    model, inputs = _irma_night()
+    warm = WarmDP(model)
+    first = warm(inputs)
+    nxt = _next_horizon(model, inputs, first)
+    jumped = dataclasses.replace(nxt, e_bat0_wh=nxt.e_bat0_wh + 300.0)  # > half a tube off
+    plan = warm(jumped)
+    assert plan.info["n_passes"] >= 2
+    np.testing.assert_array_equal(plan.u_s, solve_dp(model, jumped).u_s)
+
+
+def test_a_binding_tube_is_recentred_and_widened():
+    """A guide that keeps the battery level all night: the night's loads pull the plan
+    onto the tube's lower edge, which must trigger a guide pass and a re-centred tube."""
+    model, inputs = _irma_night()
+    flat = np.full(model.n + 1, inputs.e_bat0_wh)
+    plan = solve_dp(model, inputs, DPGrid(), guide_path=flat)
+    _assert_feasible(model, plan)
+    assert plan.info["n_passes"] >= 3  # the flat tube, a guide pass, a tube around it
+    assert plan.objective <= solve_dp(model, inputs).objective + 1e-9

@@ -797,7 +797,9 @@ def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Any, opts:
     """One horizon solved by the shipped solver, the DP on FINE_GRID, HiGHS to ``ref_gap``
     from the better of those two plans, and the given PuLP methods; each record carries its
     gap to the best HiGHS dual bound and to the best J any of them found."""
-    plan, elapsed = _timed(lambda: shipped.solve(inp))
+    # sampled horizons do not follow each other: no warm start from the previous sample
+    solve = getattr(shipped.solve, "cold", shipped.solve)
+    plan, elapsed = _timed(lambda: solve(inp))
     a = _plan_record(model, inp, plan, elapsed)
     fine_plan, fine_t = _timed(lambda: solve_dp(model, inp, FINE_GRID))
     fine = _plan_record(model, inp, fine_plan, fine_t)

@@ -20,10 +20,25 @@ terminal value 0. Summed over the horizon this is exactly ``objective``.
 
 Method
 ------
-Backward value iteration over the grid with bilinear interpolation of V_{k+1}, then a
-forward pass from the measured (continuous) state that picks, at each step, the action
-minimising stage cost + interpolated V_{k+1} at the *exact* successor; the plan is then
-rolled out by ``simulate_model``, so its trajectory is the model's, not the grid's.
+One pass is backward value iteration over a grid with bilinear interpolation of V_{k+1},
+then a forward pass from the measured (continuous) state that picks, at each step, the
+action minimising stage cost + interpolated V_{k+1} at the *exact* successor; the plan is
+then rolled out by ``simulate_model``, so its trajectory is the model's, not the grid's.
+
+A solve takes two passes (``DPGrid.guide``):
+
+1. a guide pass on a coarse grid (0.2 degC x 40 Wh) over the whole battery range;
+2. a pass on the fine grid (0.1 degC x 1.25 Wh) restricted, stage by stage, to a tube of
+   +- 200 Wh around the guide plan's battery trajectory. Cells outside the tube count as
+   infeasible, so the pass returns a plan that is feasible for the model and optimal for
+   the fine grid among plans that stay in the tube. If the plan runs along an edge of the
+   tube that is not a battery limit, the tube may have hidden a better plan: the pass is
+   repeated around that plan with a tube twice as wide (three tube passes at most; a
+   warm-started solve, below, first retries with a guide pass).
+
+The better of the plans (by their exact J) is returned. In a closed loop, :class:`WarmDP`
+centres the tube on the previous plan instead (one step on, offset to the measured
+energy), which saves the guide pass.
 
 What the grid stores at stage k (k >= 1) is
 
@@ -39,20 +54,24 @@ because t_hi is a node.
 Accuracy: the plan is scored exactly, and it is optimal except where interpolating V_{k+1}
 between nodes misranks two actions. That error is small where V is piecewise linear between
 nodes, but V jumps where the battery can just afford one more load run (or the fridge can
-just be cooled without freezing), and states within a cell of such a cliff are mispriced;
-in enumeration tests near an empty battery this costs at most about one secondary step.
+just be cooled without freezing), and states within a cell of such a cliff are mispriced.
+Those cliffs sit at every energy level from which the rest of the night's loads can just be
+carried, not only near e_lo, so the error shrinks only about linearly with the E spacing:
+this is why the second pass is fine in E (1.25 Wh) and narrow (a tube) rather than fine
+everywhere. ``hems bench`` measures what is left against HiGHS and a grid 4x finer.
 
-Speed (a 144-step solve on the default grid takes about 15-25 ms in plain numpy):
+Speed (a 144-step solve takes about 25 ms warm-started, 40 ms with the guide pass, in
+plain numpy on one core):
 
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
   interpolation along T is a row gather of S and of its row differences per (k, u_fr),
   shared by all actions with that ``u_fr``.
 * The E successor is ``E + delta`` with the same delta for every grid cell (clipped at
   ``e_hi`` when charging), so the interpolation along E is a constant fractional shift of
-  the flattened array: two contiguous slice operations per action, no gathers. Each row
-  carries pad cells holding a huge value on both sides, so shifts never wrap into the next
-  row: successors below ``e_lo`` read the pad (infeasible) and the clipped charges are
-  overwritten by the e_hi rule afterwards.
+  the stage's columns: two slices per action, no gathers. Each stage holds its own window
+  of columns of one global E grid, so a window's offset only adds a whole number of cells
+  to the shift; successors outside the next window (below ``e_lo`` or outside the tube)
+  are left infeasible, and clipped charges are handled by the e_hi rule.
 * Rows are restricted per stage to the temperatures reachable from the measured T0 (the
   hull of the successors of the lowest row under cooling and the highest row idle).
 
@@ -464,19 +483,11 @@ class _Pass:
     n_cols: int
 
 
-def _run_pass(st: _Stages, ew: _EWindows, beam_width: int = 0) -> _Pass:
+def _run_pass(st: _Stages, ew: _EWindows) -> _Pass:
     model, inputs = st.model, st.inputs
     stored = _backward(st, ew)
     u_fr, u_s, fast, feasible = _forward(st, ew, stored)
     gamma, t_fr, e_bat, ok = simulate_model(model, inputs, u_fr, u_s, fast)
-    if beam_width > 0:
-        b_fr, b_s, b_fast, b_ok = _beam(st, ew, stored, beam_width)
-        if b_ok:
-            bg, bt, be, bok = simulate_model(model, inputs, b_fr, b_s, b_fast)
-            if bok.all() and (not (feasible and ok.all()) or objective(
-                    model, b_s, bg, bt, be) < objective(model, u_s, gamma, t_fr, e_bat)):
-                u_fr, u_s, fast, feasible = b_fr, b_s, b_fast, True
-                gamma, t_fr, e_bat, ok = bg, bt, be, bok
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
     v0 = _interp(stored[0], _locate_t(st.tg.tolist(), t0, r0, r1),
@@ -617,92 +628,3 @@ def _interp(v: np.ndarray, t_pos: tuple[int, float], x: float) -> float:
     row0 = float(v[i, j]) + we * (float(v[i, j + 1]) - float(v[i, j]))
     row1 = float(v[i + 1, j]) + we * (float(v[i + 1, j + 1]) - float(v[i + 1, j]))
     return row0 + wt * (row1 - row0)
-
-
-def _beam(st: _Stages, ew: _EWindows, stored: list[np.ndarray], width: int
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Decisions by a beam search over exact states: every stage keeps the ``width``
-    partial plans with the lowest exact cost so far + interpolated S_{k+1}, and the plan
-    with the lowest exact J at the end wins."""
-    model, inputs, n = st.model, st.inputs, st.model.n
-    w = model.weights
-    a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
-    e_lo, e_hi, t_lo, t_hi = model.e_lo_wh, model.e_hi_wh, model.t_lo_c, model.t_hi_c
-    eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
-    th = np.asarray(inputs.t_house_c, dtype=float)[:n]
-    tw = model.time_weights
-    t = np.array([float(inputs.t_fr0_c)])
-    e = np.array([float(inputs.e_bat0_wh)])
-    h = np.zeros(1)
-    parents: list[np.ndarray] = []
-    choices: list[np.ndarray] = []
-    for k in range(n):
-        acts = st.acts[k]
-        if not acts:
-            return np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool), False
-        u = np.array([a[0] for a in acts], dtype=float)
-        us = np.array([a[1] for a in acts], dtype=float)
-        net = np.array([a[3] for a in acts])
-        cap = np.array([a[4] for a in acts])
-        cost = np.array([a[6] for a in acts])
-        tn = a_f * t[:, None] + b_on * u[None, :] + d_f * th[k]
-        charging = net >= 0
-        head = np.maximum(e_hi - e, 0.0)[:, None] / eta_c
-        charge = np.minimum(np.minimum(net, cap)[None, :], head)
-        clipped = charging[None, :] & (charge < np.minimum(net, cap)[None, :])
-        gamma = charge / unit
-        c = np.where(clipped, w.gamma * gamma + w.fast * np.maximum(gamma - 1.0, 0.0)
-                     - w.secondary * (n - k) * us[None, :], cost[None, :])
-        en = np.where(charging[None, :], e[:, None] + eta_c * charge,
-                      e[:, None] + (net / eta_d)[None, :])
-        ok = (tn >= t_lo - _TOL_T) & (en >= e_lo - _TOL_E)
-        li, ai = np.nonzero(ok)
-        if li.size == 0:
-            return np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool), False
-        tn, en, c = tn[li, ai], en[li, ai], c[li, ai]
-        hn = h[li] + c + w.zeta * tw[k] * np.maximum(tn - t_hi, 0.0) - w.battery * en
-        # drop near-duplicate states (the same runs in another order), keeping the cheapest
-        key = np.round(tn * 1e4) * 1e9 + np.round(en * 1e2)
-        order = np.lexsort((hn, key))
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = key[order[1:]] != key[order[:-1]]
-        keep = order[first]
-        tn, en, hn, li, ai = tn[keep], en[keep], hn[keep], li[keep], ai[keep]
-        if k < n - 1 and tn.size > width:
-            score = hn + _interp_many(st, ew, stored[k + 1], k + 1, tn, en)
-            top = np.argpartition(score, width)[:width]
-            tn, en, hn, li, ai = tn[top], en[top], hn[top], li[top], ai[top]
-        parents.append(li)
-        choices.append(ai)
-        t, e, h = tn, en, hn
-    best = int(np.argmin(h))
-    u_fr = np.zeros(n)
-    u_s = np.zeros(n)
-    fast = np.zeros(n, dtype=bool)
-    for k in range(n - 1, -1, -1):
-        a = st.acts[k][int(choices[k][best])]
-        u_fr[k], u_s[k], fast[k] = a[0], a[1], a[2]
-        best = int(parents[k][best])
-    return u_fr, u_s, fast, True
-
-
-def _interp_many(st: _Stages, ew: _EWindows, s_next: np.ndarray, k1: int, t: np.ndarray,
-                 e: np.ndarray) -> np.ndarray:
-    """S_{k1} + the landing terms it holds, i.e. V_{k1} + const, at exact states (t, e);
-    states outside the pass's window get _BIG."""
-    model, tg = st.model, st.tg
-    r0, r1 = st.rows[k1]
-    i = np.clip(np.searchsorted(tg, t, side="right") - 1, r0, r1 - 1)
-    wt = np.clip((t - tg[i]) / (tg[i + 1] - tg[i]), 0.0, 1.0)
-    i -= r0
-    x = (e - model.e_lo_wh) / ew.step_wh - ew.lo[k1]
-    last = s_next.shape[1] - 1
-    j = np.clip(np.floor(x).astype(int), 0, last - 1)
-    we = np.clip(x - j, 0.0, 1.0)
-    v0 = s_next[i, j] + we * (s_next[i, j + 1] - s_next[i, j])
-    v1 = s_next[i + 1, j] + we * (s_next[i + 1, j + 1] - s_next[i + 1, j])
-    v = v0 + wt * (v1 - v0)
-    # S holds -battery E and the slack of landing: remove them, the beam's cost has them
-    v += model.weights.battery * e
-    v -= model.weights.zeta * model.time_weights[k1 - 1] * np.maximum(t - model.t_hi_c, 0.0)
-    return np.where((x < -1e-6) | (x > last + 1e-6), _BIG, v)
