@@ -302,7 +302,7 @@ def test_full_horizon_day(capsys):
               f"J = {plan.objective:.4f}, states = {plan.info['n_states']:.0f}")
 
 
-GUIDE_ONLY = DPGrid(t_step_c=0.2, e_step_wh=40.0, guide=None)
+GUIDE_ONLY = DPGrid(t_step_c=0.2, e_step_wh=20.0, guide=None)
 """The default grid's guide pass on its own."""
 
 

@@ -27,7 +27,7 @@ then rolled out by ``simulate_model``, so its trajectory is the model's, not the
 
 A solve takes two passes (``DPGrid.guide``):
 
-1. a guide pass on a coarse grid (0.2 degC x 40 Wh) over the whole battery range;
+1. a guide pass on a coarse grid (0.2 degC x 20 Wh) over the whole battery range;
 2. a pass on the fine grid (0.1 degC x 1.25 Wh) restricted, stage by stage, to a tube of
    +- 200 Wh around the guide plan's battery trajectory. Cells outside the tube count as
    infeasible, so the pass returns a plan that is feasible for the model and optimal for
@@ -60,7 +60,7 @@ carried, not only near e_lo, so the error shrinks only about linearly with the E
 this is why the second pass is fine in E (1.25 Wh) and narrow (a tube) rather than fine
 everywhere. ``hems bench`` measures what is left against HiGHS and a grid 4x finer.
 
-Speed (a 144-step solve takes about 25 ms warm-started, 40 ms with the guide pass, in
+Speed (a 144-step solve takes about 25 ms warm-started, 45 ms with the guide pass, in
 plain numpy on one core):
 
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
@@ -136,7 +136,7 @@ class DPGrid:
     t_fine_margin_c: float = 1.0
     t_coarse_step_c: float = 4.0
     dtype: Literal["float32", "float64"] = "float32"
-    guide: tuple[float, float] | None = (0.2, 40.0)
+    guide: tuple[float, float] | None = (0.2, 20.0)
     tube_half_width_wh: float = 200.0
     max_e_cells: int = 432  # 5400 - 1080 Wh at 10 Wh; beyond it the spacing grows
 

@@ -1,0 +1,109 @@
+"""What ``hems bench`` runs: the cases, the stated guarantee, the targets, the options."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from resilient_hems.control.mpc.dp import DPGrid
+from resilient_hems.sim.loop import Progress
+
+CASES = ("mpc", "mpc_paper", "baseline", "quality", "pulp_highs", "pulp_cbc")
+"""The default cases."""
+
+EXTRA_CASES = ("mpc_hybrid",)
+"""Cases run only when named: ``mpc_hybrid`` is the default MPC with solver = "hybrid"
+(the DP's plan as MIP start, HiGHS proves the 1 % gap or stops at its time limit)."""
+
+KNOWN_CASES = CASES + EXTRA_CASES
+
+MPC_CASES = {"mpc": {}, "mpc_paper": {"weights": "paper", "controller_model": "paper"},
+             "mpc_hybrid": {"solver": "hybrid"}}
+"""The closed-loop MPC cases and their ``controller`` overrides."""
+
+COMPARED = ("mpc", "mpc_paper")
+"""The MPC cases whose sampled horizons are solved by (b), (c) and the HiGHS reference."""
+
+GUARANTEE_REL_GAP = 0.01
+"""Stated optimality guarantee of a shipped solve: (J - J_best) / |J_best| <= 1 %, where
+J_best is the best plan any method finds for that horizon (the DP on FINE_GRID, HiGHS to
+0.01 % from the better start, (b) and (c)); where HiGHS's dual bound closes, J_best is
+proven optimal to 0.01 % and the gap is a proven one."""
+
+SHIPPED_GRID = DPGrid()
+FINE_GRID = replace(SHIPPED_GRID, t_step_c=SHIPPED_GRID.t_step_c / 2,
+                    e_step_wh=SHIPPED_GRID.e_step_wh / 2,
+                    t_coarse_step_c=SHIPPED_GRID.t_coarse_step_c / 2,
+                    tube_half_width_wh=2 * SHIPPED_GRID.tube_half_width_wh)
+"""Reference grid: half the shipped spacing in both states (4x the cells), coarse part too,
+and a tube twice as wide."""
+
+TARGETS = {
+    "solve_time_p95_s": 0.1,
+    "solve_time_max_s": 1.0,
+    "closed_loop_s": 30.0,
+    "ratio_pulp_highs": 10.0,
+    "ratio_pulp_cbc": 30.0,
+    "peak_rss_mb": 300.0,
+}
+"""The issue's targets for the default MPC (priority weights, size A, Irma week)."""
+
+ProgressFactory = Callable[[str, int], Progress]
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """What to run. ``quick`` settings (for CI) come from :func:`quick_options`."""
+
+    days: int = 7
+    cases: tuple[str, ...] = CASES
+    sample_every: int = 36  # steps between sampled horizons for (b)/(c)
+    limit_s: float = 5.0  # per-solve time limit of (b) and (c)
+    mip_rel_gap: float = 0.01  # gap of (b) and (c)
+    ref_gap: float = 1e-4  # gap asked of the HiGHS reference
+    ref_limit_s: float = 20.0  # time limit of the HiGHS reference on sampled horizons
+    ref_loop_limit_s: float = 5.0  # its limit per step of the 1-day reference closed loop
+    quality_every: int = 12  # steps between the 1-day solves checked against the bound
+    threads: int = 1  # solver threads of (b), (c) and the reference
+    reference: str = "milp"  # 1-day reference loop: "milp" (fine DP + HiGHS) or "dp_fine"
+    isolate: bool = True  # each closed loop in a fresh process (peak RSS per case)
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        unknown = [c for c in self.cases if c not in KNOWN_CASES]
+        if unknown:
+            raise ValueError(
+                f"unknown bench case(s) {', '.join(unknown)}; "
+                f"choose from {', '.join(KNOWN_CASES)}"
+            )
+        if self.days < 1:
+            raise ValueError(f"days must be >= 1, got {self.days}")
+        for name in ("sample_every", "quality_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.reference not in ("milp", "dp_fine"):
+            raise ValueError(f"reference must be 'milp' or 'dp_fine', got {self.reference!r}")
+        for name in ("limit_s", "ref_limit_s", "ref_loop_limit_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+def quick_options(**overrides: Any) -> BenchOptions:
+    """Settings for CI: one day, a few samples, short limits."""
+    base = {"days": 1, "sample_every": 72, "limit_s": 1.0, "ref_limit_s": 1.0,
+            "quality_every": 72, "reference": "dp_fine", "quick": True}
+    return BenchOptions(**{**base, **overrides})
+
+
+def parse_cases(text: str | None) -> tuple[str, ...]:
+    """``"mpc,baseline"`` -> ("mpc", "baseline"); empty or None -> all cases."""
+    if not text:
+        return CASES
+    cases = tuple(c.strip() for c in text.split(",") if c.strip())
+    unknown = [c for c in cases if c not in KNOWN_CASES]
+    if unknown:
+        raise ValueError(
+            f"unknown bench case(s) {', '.join(unknown)}; choose from {', '.join(KNOWN_CASES)}"
+        )
+    return cases or CASES

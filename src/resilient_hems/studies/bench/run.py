@@ -1,0 +1,184 @@
+"""The whole benchmark: run the cases, compare them, evaluate the targets."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.exogenous import build_exogenous
+from resilient_hems.sim.loop import Progress
+from resilient_hems.studies.bench.cases import (
+    CaseSpec,
+    ReferenceSettings,
+    case_summary,
+    run_case,
+    run_case_isolated,
+    solver_label,
+)
+from resilient_hems.studies.bench.environment import environment, peak_rss_mb
+from resilient_hems.studies.bench.options import (
+    COMPARED,
+    FINE_GRID,
+    GUARANTEE_REL_GAP,
+    MPC_CASES,
+    TARGETS,
+    BenchOptions,
+    ProgressFactory,
+)
+from resilient_hems.studies.bench.sampling import compare_on_sample, quality_check
+
+
+def _measured_gap(comp: dict[str, Any] | None) -> dict[str, Any]:
+    if comp is None:
+        return {}
+    s = comp["stats"]["shipped"]
+    return {"max_gap": s["gap_vs_best_max"], "median_gap": s["gap_vs_best_median"],
+            "max_gap_vs_bound": s["gap_vs_bound_max"],
+            "n_proven_within_guarantee": s["n_proven_within_guarantee"],
+            "gap_basis": f"(J - best J found)/abs(best J), {s['n']} sampled solves"}
+
+
+def run_bench(
+    opts: BenchOptions | None = None,
+    cfg: ScenarioConfig | None = None,
+    progress: ProgressFactory | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark; returns everything (JSON-ready; write it with ``write_json``)."""
+    opts = BenchOptions() if opts is None else opts
+    t_start = time.perf_counter()
+    env = environment()  # the commit this run starts from
+    base = ScenarioConfig() if cfg is None else cfg
+    main_cfg = base.updated(simulation={"days": float(opts.days)})
+    methods = [m for m in ("pulp_highs", "pulp_cbc") if m in opts.cases]
+
+    def bar(name: str, total: int) -> Progress | None:
+        return None if progress is None else progress(name, total)
+
+    def run(spec: CaseSpec) -> dict[str, Any]:
+        cb = bar(spec.name, spec.cfg.simulation.n_steps)
+        if opts.isolate:
+            res = run_case_isolated(spec, cb)
+            res["isolated"] = True
+        else:
+            res = run_case(spec, cb)
+        res["summary"] = case_summary(spec, res)
+        return res
+
+    specs = []
+    for name, over in MPC_CASES.items():
+        if name in opts.cases:
+            specs.append(CaseSpec(name, main_cfg.updated(controller=over) if over else main_cfg,
+                                  "mpc"))
+    if "baseline" in opts.cases:
+        specs.append(CaseSpec("baseline", main_cfg, "baseline"))
+    runs = {spec.name: (spec, run(spec)) for spec in specs}
+
+    exo = build_exogenous(main_cfg) if any(n in MPC_CASES for n in runs) else None
+    comparisons: dict[str, Any] = {}
+    for name, (spec, res) in runs.items():
+        if name not in COMPARED or exo is None:
+            continue
+        n_samples = len(range(0, len(res["ts"]), opts.sample_every))
+        comparisons[name] = compare_on_sample(name, spec, res, exo, opts, methods,
+                                              bar(f"sample {name}", n_samples))
+
+    quality = None
+    quality_cases = []
+    if "quality" in opts.cases:
+        cfg1 = base.updated(simulation={"days": 1.0})
+        ship_spec = CaseSpec("mpc_1day", cfg1, "mpc")
+        if opts.days == 1 and "mpc" in runs:
+            ship = runs["mpc"][1]
+        else:
+            ship = run(ship_spec)
+            quality_cases.append(ship["summary"])
+        settings = ReferenceSettings(opts.ref_gap, opts.ref_loop_limit_s, opts.threads)
+        ref_spec = CaseSpec("mpc_1day_reference", cfg1, "mpc", grid=FINE_GRID,
+                            reference=settings if opts.reference == "milp" else None)
+        ref = run(ref_spec)
+        quality_cases.append(ref["summary"])
+        exo1 = build_exogenous(cfg1)
+        n_q = len(range(0, cfg1.simulation.n_steps, opts.quality_every))
+        quality = quality_check(cfg1, ship, ref, exo1, opts, bar("quality bounds", n_q))
+        quality["reference_method"] = solver_label(ref_spec)
+
+    cases = []
+    for name, (_, res) in runs.items():
+        summary = dict(res["summary"])
+        if summary["gap_basis"] == "not proven by the solver":
+            summary.update(_measured_gap(comparisons.get(name)))
+        cases.append(summary)
+    cases += quality_cases
+    result = {
+        "benchmark": "hems bench",
+        "options": asdict(opts),
+        "scenario": {"weather": "Irma week (bundled)" if not base.weather.path else
+                     base.weather.path, "start": base.simulation.start.isoformat(),
+                     "days": opts.days, "horizon_steps": base.controller.horizon_steps,
+                     "step_s": base.simulation.step_s},
+        **env,
+        "commit_at_end": environment()["commit"],
+        "cases": cases,
+        "comparisons": list(comparisons.values()),
+        "quality": quality,
+    }
+    result["targets"] = evaluate_targets(result)
+    result["bench_process_peak_rss_mb"] = peak_rss_mb()
+    result["bench_wall_s"] = time.perf_counter() - t_start
+    return json_ready(result)
+
+
+def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """The issue's targets for the default MPC: value, target, pass (None if not run)."""
+    out: list[dict[str, Any]] = []
+
+    def add(name: str, value: Any, target: str, ok: bool | None) -> None:
+        out.append({"name": name, "value": value, "target": target, "pass": ok})
+
+    mpc = next((c for c in result["cases"] if c["name"] == "mpc"), None)
+    comp = next((c for c in result["comparisons"] if c["case"] == "mpc"), None)
+    if mpc is not None:
+        add("fallbacks", mpc["n_fallbacks"], "0", mpc["n_fallbacks"] == 0)
+        add("time-limit solves (reported)", mpc["n_time_limit"], "reported", True)
+        mg = mpc.get("max_gap")
+        add("optimality guarantee: max gap (see gap_basis)", mg, f"<= {GUARANTEE_REL_GAP:g}",
+            None if mg is None else bool(mg <= GUARANTEE_REL_GAP))
+        if comp is not None:
+            s = comp["stats"]["shipped"]
+            add("sampled solves proven within it by a HiGHS bound",
+                f"{s['n_proven_within_guarantee']}/{s['n']}", "reported", True)
+        for key, label in (("solve_time_p95_s", "per-solve p95 (s)"),
+                           ("solve_time_max_s", "per-solve max (s)"),
+                           ("closed_loop_s", f"closed loop incl. build (s), {mpc['days']:g} d"),
+                           ("peak_rss_mb", "peak RSS of a case process (MB)")):
+            v = mpc[key]
+            add(label, v, f"<= {TARGETS[key]:g}", None if v is None else bool(v <= TARGETS[key]))
+    if comp is not None:
+        for m in ("pulp_highs", "pulp_cbc"):
+            r = comp["ratio_median_time"].get(m)
+            t = TARGETS[f"ratio_{m}"]
+            add(f"ratio median time {m} / shipped", r, f">= {t:g}",
+                None if r is None else bool(r >= t))
+    q = result.get("quality")
+    if q is not None:
+        for k, v in q["checks"].items():
+            add(f"quality (1 day): {k}", v, "true", bool(v))
+    return out
+
+
+def json_ready(obj: Any) -> Any:
+    """NaN and infinities as None (strict JSON), numpy scalars as Python numbers."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

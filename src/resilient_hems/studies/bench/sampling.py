@@ -1,0 +1,217 @@
+"""Sampled horizons of a recorded closed loop solved by every method, and the 1-day quality
+check against the reference."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.factory import make_controller
+from resilient_hems.control.mpc.dp import solve_dp
+from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
+from resilient_hems.control.mpc.problem import (
+    ControllerModel,
+    HorizonInputs,
+    Plan,
+    controller_model,
+)
+from resilient_hems.exogenous import Exogenous
+from resilient_hems.sim.loop import Progress
+from resilient_hems.studies.bench.cases import CaseSpec, mpc_of, solver_label
+from resilient_hems.studies.bench.environment import quiet_stdout
+from resilient_hems.studies.bench.options import FINE_GRID, GUARANTEE_REL_GAP, BenchOptions
+from resilient_hems.studies.bench.pulp_model import solve_pulp
+from resilient_hems.studies.bench.records import (
+    SolveRecord,
+    best_bound,
+    best_objective,
+    gap_vs,
+    percentile,
+    plan_record,
+    record_stats,
+    timed,
+)
+
+
+def horizon_at(exo: Exogenous, ts: pd.DataFrame, k: int, n: int) -> HorizonInputs:
+    """The inputs of step k of a recorded closed loop (its measured state, perfect forecast)."""
+    return HorizonInputs(
+        t_fr0_c=float(ts["t_fr_c"].iloc[k]),
+        e_bat0_wh=float(ts["e_bat_wh"].iloc[k]),
+        pv_wh=exo.pv_wh[k:k + n],
+        t_house_c=exo.t_house_c[k:k + n],
+        secondary_wh=exo.secondary_wh[k:k + n],
+    )
+
+
+def reference_solve(model: ControllerModel, inp: HorizonInputs, start: Plan | None,
+                    opts: BenchOptions) -> SolveRecord:
+    """HiGHS to ``ref_gap`` in ``ref_limit_s`` from the given plan (fresh model each time)."""
+    with quiet_stdout():
+        milp = MILPSolver(model, MILPOptions(mip_rel_gap=opts.ref_gap,
+                                             time_limit_s=opts.ref_limit_s,
+                                             threads=opts.threads))
+    plan, elapsed = timed(lambda: milp.solve(inp, start=start))
+    rec = plan_record(model, inp, plan, elapsed)
+    rec.build_s = milp.build_time_s
+    return rec
+
+
+def _better_start(*plans: Plan) -> Plan | None:
+    """The optimal-status plan with the lowest J (a MIP start), if any."""
+    ok = [p for p in plans if p.status == "optimal" and np.all(np.isfinite(p.u_fr))]
+    return min(ok, key=lambda p: p.objective) if ok else None
+
+
+def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Any, opts: BenchOptions,
+                 methods: Sequence[str] = ()) -> dict[str, SolveRecord]:
+    """One horizon solved by the shipped solver, the DP on FINE_GRID, HiGHS to ``ref_gap``
+    from the better of those two plans, and the given PuLP methods; each record carries its
+    gap to the best HiGHS dual bound and to the best J any of them found."""
+    # sampled horizons do not follow each other: no warm start from the previous sample
+    solve = getattr(shipped.solve, "cold", shipped.solve)
+    plan, elapsed = timed(lambda: solve(inp))
+    a = plan_record(model, inp, plan, elapsed)
+    fine_plan, fine_t = timed(lambda: solve_dp(model, inp, FINE_GRID))
+    fine = plan_record(model, inp, fine_plan, fine_t)
+    ref = reference_solve(model, inp, _better_start(plan, fine_plan), opts)
+    rows = {"shipped": a, "dp_fine": fine, "reference": ref}
+    if "pulp_highs" in methods:
+        rows["pulp_highs"] = solve_pulp(model, inp, "highs", opts.limit_s, opts.mip_rel_gap,
+                                        opts.threads)
+    if "pulp_cbc" in methods:
+        rows["pulp_cbc"] = solve_pulp(model, inp, "cbc", opts.limit_s, opts.mip_rel_gap,
+                                      opts.threads)
+    bound = best_bound(ref, rows.get("pulp_highs"))
+    best = best_objective(*rows.values())
+    for r in rows.values():
+        r.gap_vs_bound = gap_vs(r.objective, bound)
+        r.gap_vs_best = gap_vs(r.objective, best)
+    return rows
+
+
+def _sample_entry(k: int, inp: HorizonInputs, rows: dict[str, SolveRecord]) -> dict[str, Any]:
+    return {"step": k, "t_fr0_c": inp.t_fr0_c, "e_bat0_wh": inp.e_bat0_wh,
+            "best_bound": best_bound(*rows.values()),
+            "best_objective": best_objective(*rows.values()),
+            **{key: asdict(r) for key, r in rows.items()}}
+
+
+def compare_on_sample(
+    name: str, spec: CaseSpec, run: dict[str, Any], exo: Exogenous, opts: BenchOptions,
+    methods: Sequence[str], progress: Progress | None = None,
+) -> dict[str, Any]:
+    """(a) shipped vs (b) PuLP + HiGHS vs (c) PuLP + CBC on every ``sample_every``-th
+    horizon of a recorded closed loop, each scored against the best HiGHS dual bound and
+    the best J found."""
+    cfg, ts = spec.cfg, run["ts"]
+    model = controller_model(cfg)
+    shipped = mpc_of(make_controller(cfg, "mpc"))
+    steps = list(range(0, len(ts), opts.sample_every))
+    samples = []
+    recs: dict[str, list[SolveRecord]] = {
+        m: [] for m in ("shipped", "dp_fine", "reference", *methods)}
+    for i, k in enumerate(steps):
+        inp = horizon_at(exo, ts, k, model.n)
+        rows = solve_sample(model, inp, shipped, opts, methods)
+        for key, r in rows.items():
+            recs[key].append(r)
+        samples.append(_sample_entry(k, inp, rows))
+        if progress is not None:
+            progress(i + 1, len(steps))
+    shipped_obj = [r.objective for r in recs["shipped"]]
+    stats = {key: record_stats(v, shipped_obj) for key, v in recs.items()}
+    a_med = stats["shipped"]["time_median_s"]
+    ratios = {
+        m: (stats[m]["time_median_s"] / a_med) if a_med else None for m in methods
+    }
+    return {
+        "case": name,
+        "solver_shipped": solver_label(spec),
+        "sample_every": opts.sample_every,
+        "steps": steps,
+        "limit_s": opts.limit_s,
+        "mip_rel_gap": opts.mip_rel_gap,
+        "reference": {"mip_rel_gap": opts.ref_gap, "time_limit_s": opts.ref_limit_s,
+                      "start": "the better of the shipped and the FINE_GRID DP plan"},
+        "stats": stats,
+        "ratio_median_time": ratios,
+        "samples": samples,
+    }
+
+
+# ---- quality check on one day ----------------------------------------------------------
+
+
+def quality_check(
+    cfg1: ScenarioConfig, shipped: dict[str, Any], reference: dict[str, Any], exo: Exogenous,
+    opts: BenchOptions, progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Closed-loop agreement with the reference loop, and sampled shipped solves against
+    the best J found and HiGHS's dual bound (the measured guarantee)."""
+    days = cfg1.simulation.days
+    step_h = cfg1.simulation.step_s / 3600.0
+    m_s, m_r = shipped["summary"], reference["summary"]
+    dv = abs(m_s["fridge_violation_h_per_day"] - m_r["fridge_violation_h_per_day"])
+    ds = abs(m_s["secondary_not_served_pct"] - m_r["secondary_not_served_pct"])
+    viol_tol = step_h / days + 1e-9
+    # one secondary step is 100 / (steps with demand) percentage points: 1.1 pp on day 1,
+    # so "within 1 %" is read as 1 pp or one step, whichever is larger
+    wanted = int((shipped["ts"]["secondary_demand_wh"] > 0).sum())
+    step_pp = 100.0 / wanted if wanted else 0.0
+    sec_tol = max(1.0, step_pp) + 1e-9
+    model = controller_model(cfg1)
+    solver = mpc_of(make_controller(cfg1, "mpc"))
+    ts = shipped["ts"]
+    steps = list(range(0, len(ts), opts.quality_every))
+    samples, shipped_recs = [], []
+    for i, k in enumerate(steps):
+        inp = horizon_at(exo, ts, k, model.n)
+        rows = solve_sample(model, inp, solver, opts)
+        shipped_recs.append(rows["shipped"])
+        samples.append(_sample_entry(k, inp, rows))
+        if progress is not None:
+            progress(i + 1, len(steps))
+    g = np.array([r.gap_vs_best for r in shipped_recs if r.gap_vs_best is not None])
+    gb = np.array([r.gap_vs_bound for r in shipped_recs if r.gap_vs_bound is not None])
+    return {
+        "days": days,
+        "reference_method": "",
+        "guarantee_rel_gap": GUARANTEE_REL_GAP,
+        "best_method": f"best of the DP on FINE_GRID and HiGHS mip_rel_gap {opts.ref_gap:g}, "
+                       f"{opts.ref_limit_s:g} s, started from the better of the two DP plans",
+        "closed_loop": {
+            "shipped": {k: m_s[k] for k in ("fridge_violation_h_per_day",
+                                            "secondary_not_served_pct", "solve_time_median_s")},
+            "reference": {k: m_r[k] for k in ("fridge_violation_h_per_day",
+                                              "secondary_not_served_pct",
+                                              "solve_time_median_s")},
+            "fridge_violation_diff_h_per_day": dv,
+            "fridge_violation_tol_h_per_day": viol_tol,
+            "secondary_not_served_diff_pct": ds,
+            "secondary_not_served_diff_steps": round(ds / step_pp) if step_pp else 0,
+            "secondary_not_served_tol_pct": sec_tol,
+        },
+        "objective_gap": {
+            "n_samples": len(steps),
+            "median": percentile(g, 50),
+            "p95": percentile(g, 95),
+            "max": float(g.max()) if g.size else None,
+            "vs_bound_median": percentile(gb, 50),
+            "vs_bound_max": float(gb.max()) if gb.size else None,
+            "n_proven_within_guarantee": int((gb <= GUARANTEE_REL_GAP).sum()),
+            "n_reference_proven": sum(s["reference"]["status"] == "optimal" for s in samples),
+        },
+        "checks": {
+            "fridge_violation_match": bool(dv <= viol_tol),
+            "secondary_not_served_match": bool(ds <= sec_tol),
+            "objective_within_guarantee": bool(
+                g.size == len(steps) and g.size > 0 and g.max() <= GUARANTEE_REL_GAP),
+        },
+        "samples": samples,
+    }
