@@ -133,7 +133,7 @@ class DPGrid:
 
     t_step_c: float = 0.1
     e_step_wh: float = 1.25
-    t_fine_margin_c: float = 1.0
+    t_fine_margin_c: float = 0.5
     t_coarse_step_c: float = 4.0
     dtype: Literal["float32", "float64"] = "float32"
     guide: tuple[float, float] | None = (0.2, 20.0)
@@ -370,7 +370,7 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
                 s = a[5] / he
                 if abs(s - round(s)) < _SNAP:
                     s = float(round(s))
-                c = a[6] - off_k
+                c = a[6]  # the stage's offset O_k is subtracted once, below
                 m = math.floor(s)
                 f = s - m
                 mm = m + dm
@@ -392,7 +392,7 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
                     else:
                         np.minimum(dst, src, out=dst)
                 if s > 0.0 and clip_reaches:  # cells whose charge is clipped at e_hi
-                    clips.append((max(0, math.ceil(m_e - s - 1e-12)), -reward * a[1] - off_k))
+                    clips.append((max(0, math.ceil(m_e - s - 1e-12)), -reward * a[1]))
             if clips:
                 # clipped cells land on e_hi with Gamma = (e_hi - E) / (eta_c E_c)
                 j_min = max(min(jc for jc, _ in clips), int(lo[k]))
@@ -403,7 +403,7 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
                     blk = bsub[:, j_min - lo[k]:]
                     np.minimum(blk, g[:, m_e - lo[k + 1], None] + q.astype(dt)[None, :],
                                out=blk)
-        best += e_term(k)
+        best += e_term(k) - np.asarray(off_k, dtype=dt)
         if k > 0:
             best += st.slack[k - 1, r0:r1 + 1, None]
         stored[k] = best

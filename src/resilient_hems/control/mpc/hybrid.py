@@ -1,5 +1,5 @@
-"""The shipped MPC solve: the dynamic programme finds a near-optimal plan in ~20 ms, HiGHS
-takes it as a MIP start and proves (or improves it to) the relative gap.
+"""``solver = "hybrid"``: the dynamic programme finds a near-optimal plan (about 45 ms, cold),
+HiGHS takes it as a MIP start and proves (or improves it to) the relative gap.
 
 Why: HiGHS alone struggles on the primal side with priority weights (incumbents far from
 its bound after seconds), while the DP's plan is typically within a fraction of a percent
