@@ -187,7 +187,8 @@ def bench(
     ] = None,
     cases: Annotated[
         str,
-        typer.Option(help="comma list of mpc, mpc_paper, baseline, quality, pulp_highs, pulp_cbc"),
+        typer.Option(help="comma list of mpc, mpc_paper, baseline, quality, pulp_highs, pulp_cbc "
+                     "(default: all of them), and mpc_hybrid (only when named)"),
     ] = "",
     sample_every: Annotated[
         int | None, typer.Option(min=1, help="steps between the horizons solved by (b) and (c)")
