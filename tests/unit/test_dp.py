@@ -406,6 +406,10 @@ def test_warm_start_falls_back_to_the_guide_pass_when_the_state_jumps():
     plan = warm(jumped)
     assert plan.info["n_passes"] >= 2
     np.testing.assert_array_equal(plan.u_s, solve_dp(model, jumped).u_s)
+    # a fridge far from the prediction: the previous solve was not the last step's
+    later = _next_horizon(model, jumped, plan)
+    stale = dataclasses.replace(later, t_fr0_c=later.t_fr0_c + 1.0)
+    assert warm(stale).info["n_passes"] >= 2
 
 
 def test_a_binding_tube_is_recentred_and_widened():

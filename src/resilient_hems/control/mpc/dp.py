@@ -581,9 +581,13 @@ class WarmDP:
     """``solve_dp`` for a closed loop: each solve centres its tube on the previous plan's
     battery path, one step on and offset to the measured energy, instead of running the
     guide pass (which costs about a third of a solve). The guide pass still runs for the
-    first solve, after a solve without an optimal plan, and when the measured energy is
-    more than half a tube away from what the previous plan predicted for this step.
+    first solve, after a solve without an optimal plan, and when the measured state is not
+    what the previous plan predicted for this step (energy more than half a tube away, or
+    the fridge more than ``max_t_offset_c`` away: the previous solve was not the last step's,
+    e.g. while the supervisor held the safe default).
     ``cold`` solves without the warm start (for horizons that do not follow each other)."""
+
+    max_t_offset_c = 0.5
 
     def __init__(self, model: ControllerModel, grid: DPGrid = DPGrid()):
         self.model, self.grid = model, grid
@@ -603,7 +607,8 @@ class WarmDP:
             return None
         e0 = float(inputs.e_bat0_wh)
         offset = e0 - float(last.e_bat_wh[0])
-        if abs(offset) > self.grid.tube_half_width_wh / 2:
+        if abs(offset) > self.grid.tube_half_width_wh / 2 or abs(
+                float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
             return None
         ahead = np.append(last.e_bat_wh[1:], last.e_bat_wh[-1]) + offset
         return np.concatenate(([e0], np.clip(ahead, m.e_lo_wh, m.e_hi_wh)))
