@@ -262,7 +262,8 @@ class _EWindows:
     hi: np.ndarray
 
 
-def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid) -> _Stages:
+def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
+            acts: list[list[_Action]]) -> _Stages:
     n, w = model.n, model.weights
     a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
     t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
@@ -281,7 +282,6 @@ def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid) -> _Sta
     first_ok = np.where(t_ok.any(axis=2), t_ok.argmax(axis=2), nt)  # tp increases with T
     slack = (w.zeta * model.time_weights[:, None] * np.maximum(tg - model.t_hi_c, 0.0)
              ).astype(dt)
-    acts = _actions(model, inputs)
     has_u = [[any(a[0] == u for a in stage) for u in (0, 1)] for stage in acts]
     # reachable rows per stage (closed under the dynamics)
     rows = np.empty((n + 1, 2), dtype=int)
@@ -523,7 +523,8 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
     """
     t_start = time.perf_counter()
     _check(model, inputs)
-    st = _stages(model, inputs, grid)
+    acts = _actions(model, inputs)  # the same for every pass: they do not depend on the grid
+    st = _stages(model, inputs, grid, acts)
     if grid.guide is None:
         best = _run_pass(st, _full_windows(model, grid.e_step_wh, grid.max_e_cells))
         n_states, from_guide, n_passes = best.n_states, False, 1
@@ -534,17 +535,18 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
         path, half, warm = guide_path, grid.tube_half_width_wh, guide_path is not None
         for _ in range(3):
             if path is None:
-                passes.append((True, _guide_pass(model, inputs, grid)))
+                passes.append((True, _guide_pass(model, inputs, grid, acts)))
                 path = _battery_path(inputs, passes[-1][1].plan)
             windows = _tube_windows(model, grid.e_step_wh, half, path)
             tube = _run_pass(st, windows)
             passes.append((False, tube))
-            if not _binds(model, windows, _battery_path(inputs, tube.plan)):
+            tube_path = _battery_path(inputs, tube.plan)
+            if not _binds(model, windows, tube_path):
                 break
             if warm:
                 path, warm = None, False
             else:
-                path, half = _battery_path(inputs, tube.plan), 2.0 * half
+                path, half = tube_path, 2.0 * half
         from_guide, best = min(passes, key=lambda gp: _rank(gp[1]))
         n_states = sum(p.n_states for _, p in passes)
         n_passes = len(passes)
@@ -556,11 +558,13 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
     return plan
 
 
-def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid) -> _Pass:
+def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
+                acts: list[list[_Action]]) -> _Pass:
     assert grid.guide is not None
     g_t, g_e = grid.guide
     coarse = replace(grid, t_step_c=g_t, t_coarse_step_c=max(g_t, grid.t_coarse_step_c))
-    return _run_pass(_stages(model, inputs, coarse), _full_windows(model, g_e, grid.max_e_cells))
+    return _run_pass(_stages(model, inputs, coarse, acts),
+                     _full_windows(model, g_e, grid.max_e_cells))
 
 
 def _battery_path(inputs: HorizonInputs, plan: Plan) -> np.ndarray:
