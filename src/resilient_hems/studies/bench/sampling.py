@@ -87,7 +87,7 @@ def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Any, opts:
     if "pulp_cbc" in methods:
         rows["pulp_cbc"] = solve_pulp(model, inp, "cbc", opts.limit_s, opts.mip_rel_gap,
                                       opts.threads)
-    bound = best_bound(ref, rows.get("pulp_highs"))
+    bound = _highs_bound(rows)
     best = best_objective(*rows.values())
     for r in rows.values():
         r.gap_vs_bound = gap_vs(r.objective, bound)
@@ -95,9 +95,14 @@ def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Any, opts:
     return rows
 
 
+def _highs_bound(rows: dict[str, SolveRecord]) -> float | None:
+    """The best dual bound HiGHS proved on the horizon (the reference run and (b))."""
+    return best_bound(rows["reference"], rows.get("pulp_highs"))
+
+
 def _sample_entry(k: int, inp: HorizonInputs, rows: dict[str, SolveRecord]) -> dict[str, Any]:
     return {"step": k, "t_fr0_c": inp.t_fr0_c, "e_bat0_wh": inp.e_bat0_wh,
-            "best_bound": best_bound(*rows.values()),
+            "best_bound": _highs_bound(rows),
             "best_objective": best_objective(*rows.values()),
             **{key: asdict(r) for key, r in rows.items()}}
 
