@@ -17,16 +17,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
+from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp
 from resilient_hems.control.mpc.problem import (
     PAPER,
     ControllerModel,
     HorizonInputs,
+    Plan,
     Weights,
     controller_model,
     objective,
     simulate_model,
 )
+from resilient_hems.control.mpc.refine import RefineGrid
 
 BASE = controller_model(ScenarioConfig().updated(controller={"controller_model": "paper"}))
 LOSS_AWARE = controller_model(
@@ -355,15 +357,21 @@ def _irma_night() -> tuple[ControllerModel, HorizonInputs]:
 def test_tube_pass_removes_the_coarse_grids_cliff_error_at_night():
     """A full-range pass at 20 Wh (the grid shipped before the tube) serves the same number
     of fans and lights later in the night than it could, > 1 % worse in J; the shipped two
-    passes match a full-range pass at the tube's own 2.5 Wh spacing."""
+    passes match a full-range pass at the tube's own 1.25 Wh spacing. Re-solving the old
+    plan's secondary schedule on the refinement's 0.25 Wh battery grid (its compressor
+    schedule fixed) recovers all but 0.1 % of that loss."""
     model, inputs = _irma_night()
-    exact = solve_dp(model, inputs, DPGrid(guide=None, max_e_cells=10_000))
+    exact = solve_dp(model, inputs, DPGrid(guide=None, max_e_cells=10_000, refine=None))
     shipped = solve_dp(model, inputs)
-    old = solve_dp(model, inputs, DPGrid(e_step_wh=20.0, guide=None))
-    for plan in (exact, shipped, old):
+    old = solve_dp(model, inputs, DPGrid(e_step_wh=20.0, guide=None, refine=None))
+    old_refined = solve_dp(model, inputs, DPGrid(e_step_wh=20.0, guide=None))
+    for plan in (exact, shipped, old, old_refined):
         _assert_feasible(model, plan)
     assert shipped.objective <= exact.objective + 1e-3 * abs(exact.objective)
     assert old.objective > exact.objective + 1e-2 * abs(exact.objective)
+    assert old_refined.info["refined"] == 1.0
+    np.testing.assert_array_equal(old_refined.u_fr, old.u_fr)
+    assert old_refined.objective <= exact.objective + 1e-3 * abs(exact.objective)
 
 
 def _next_horizon(model: ControllerModel, inputs: HorizonInputs, plan, k: int = 126
@@ -421,3 +429,114 @@ def test_a_binding_tube_is_recentred_and_widened():
     _assert_feasible(model, plan)
     assert plan.info["n_passes"] >= 3  # the flat tube, a guide pass, a tube around it
     assert plan.objective <= solve_dp(model, inputs).objective + 1e-9
+
+
+# --- refinement of the secondary schedule with the compressor schedule fixed (refine.py) ---
+
+
+def _brute_force_fixed_compressor(model: ControllerModel, inputs: HorizonInputs,
+                                  u_fr: np.ndarray) -> float:
+    """Best feasible J over every (u_s, fast) sequence with the compressor schedule u_fr."""
+    normal = min(1.0, model.gamma_max) * model.charge_unit_wh
+    options = []
+    for k in range(model.n):
+        opts = []
+        for u_s in (0, 1) if inputs.secondary_wh[k] > 0 else (0,):
+            opts.append((u_s, False))
+            load = u_fr[k] * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
+            if inputs.pv_wh[k] - load / model.eta_inverter > normal:
+                opts.append((u_s, True))
+        options.append(opts)
+    best = np.inf
+    for seq in itertools.product(*options):
+        a = np.array(seq, dtype=float)
+        gamma, t, e, ok = simulate_model(model, inputs, u_fr, a[:, 0], a[:, 1] > 0)
+        if ok.all():
+            best = min(best, objective(model, a[:, 0], gamma, t, e))
+    return best
+
+
+def _replayed(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray,
+              u_s: np.ndarray) -> Plan:
+    gamma, t, e, ok = simulate_model(model, inputs, u_fr, u_s)
+    assert ok.all()
+    return Plan(u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t, e_bat_wh=e,
+                objective=objective(model, u_s, gamma, t, e))
+
+
+def test_refinement_skips_one_early_load_to_serve_two_later_ones():
+    """Knapsack by hand: N = 6, no PV, a fridge that neither warms nor runs (house at the
+    fridge's temperature), and a battery 1 Wh above what one 80-Wh load at step 0 or two
+    40-Wh loads at steps 2 and 3 draw (load / (eta_inv eta_dc)). Serving step 0 is worth
+    N - 0 = 6, steps 2 and 3 are worth 4 + 3 = 7: the refinement must switch to them."""
+    model = dataclasses.replace(LOSS_AWARE, n=6)
+    loss = model.eta_inverter * model.eta_discharge
+    e0 = model.e_lo_wh + 80.0 / loss + 1.0
+    sec = np.array([80.0, 0.0, 40.0, 40.0, 0.0, 0.0])
+    inputs = HorizonInputs(2.0, e0, np.zeros(6), np.full(6, 2.0), sec)
+    u_fr = np.zeros(6)
+    start = _replayed(model, inputs, u_fr, np.array([1.0, 0, 0, 0, 0, 0]))
+    plan = refine_plan(model, inputs, start)
+    assert plan is not None
+    np.testing.assert_array_equal(plan.u_s, [0, 0, 1, 1, 0, 0])
+    np.testing.assert_array_equal(plan.u_fr, u_fr)
+    e = np.array([e0, e0 - 40.0 / loss, e0 - 80.0 / loss, e0 - 80.0 / loss,
+                  e0 - 80.0 / loss, e0 - 80.0 / loss])  # E(1)..E(6)
+    e = np.concatenate(([e0], e[:-1]))  # E(1) = E(0): nothing drawn at steps 0 and 1
+    expected = -model.weights.battery * e.sum() - model.weights.secondary * (4 + 3)
+    assert plan.objective == pytest.approx(expected, abs=1e-9)
+    assert plan.objective < start.objective - 0.99  # one unit of secondary weight better
+    # nothing to gain from the optimum itself
+    assert refine_plan(model, inputs, plan) is None
+
+
+@pytest.mark.parametrize(("seed", "regime"), [(s, r) for s in range(6)
+                                              for r in ("tight", "mixed", "sunny")])
+def test_refinement_matches_enumeration_with_the_compressor_fixed(seed, regime):
+    """From an all-secondary-off start, the refinement reaches the best (u_s, fast) schedule
+    that enumeration finds for the same compressor schedule, within the tolerance of the
+    DP's brute-force tests. The tube covers the whole battery: the start's battery path can
+    be more than the default tube's 300 Wh from the optimum's (seed 205 ends 305 Wh higher),
+    which the shipped DP's start never is by much."""
+    model, inputs = _case(200 + seed, 7, regime, "loss_aware", "priority")
+    u_fr = solve_dp(model, inputs, DPGrid(refine=None)).u_fr
+    best = _brute_force_fixed_compressor(model, inputs, u_fr)
+    start = _replayed(model, inputs, u_fr, np.zeros(model.n))
+    whole = RefineGrid(half_width_wh=model.e_hi_wh - model.e_lo_wh)
+    plan = refine_plan(model, inputs, start, whole) or start
+    _assert_feasible(model, plan)
+    _assert_consistent(model, inputs, plan)
+    np.testing.assert_array_equal(plan.u_fr, u_fr)
+    assert plan.objective >= best - 1e-9 * (1 + abs(best))
+    assert plan.objective <= best + 1e-3 * abs(best) + 1e-3
+
+
+def test_refinement_fixes_the_worst_solve_of_the_bench_week():
+    """Step 756 of the bundled Irma week at the state the shipped MPC reached there (from
+    ``hems bench --json`` at 22ad8c3): HiGHS (mip_rel_gap 1e-4, 20 s) found J = -1368.774
+    with a dual bound of -1368.847, by skipping one 51-Wh fan-and-light step at step 90 of
+    the horizon to serve two 43-Wh steps at 108 and 109; the two-dimensional DP alone is
+    1.2 % worse. With the refinement the shipped DP is within 0.01 % of HiGHS's J."""
+    from resilient_hems.exogenous import build_exogenous
+
+    cfg = ScenarioConfig().updated(simulation={"days": 7.0})
+    exo = build_exogenous(cfg)
+    model = controller_model(cfg)
+    k, n = 756, model.n
+    inputs = HorizonInputs(0.6509957004338351, 1238.8850386473664, exo.pv_wh[k:k + n],
+                           exo.t_house_c[k:k + n], exo.secondary_wh[k:k + n])
+    highs_j, highs_bound = -1368.7741365645256, -1368.8468546871106
+    unrefined = solve_dp(model, inputs, DPGrid(refine=None))
+    plan = solve_dp(model, inputs)
+    _assert_feasible(model, plan)
+    _assert_consistent(model, inputs, plan)
+    assert unrefined.objective > highs_j + 1e-2 * abs(highs_j)  # the case is still hard
+    assert plan.info["refined"] == 1.0
+    assert highs_bound - 1e-9 <= plan.objective <= highs_j + 1e-4 * abs(highs_j)
+
+
+def test_refine_grid_validation():
+    with pytest.raises(ValueError, match="e_step_wh"):
+        RefineGrid(e_step_wh=0.0)
+    with pytest.raises(ValueError, match="half_width_wh"):
+        RefineGrid(half_width_wh=-5.0)

@@ -36,9 +36,13 @@ A solve takes two passes (``DPGrid.guide``):
    repeated around that plan with a tube twice as wide (three tube passes at most; a
    warm-started solve, below, first retries with a guide pass).
 
-The better of the plans (by their exact J) is returned. In a closed loop, :class:`WarmDP`
-centres the tube on the previous plan instead (one step on, offset to the measured
-energy), which saves the guide pass.
+The better of the plans (by their exact J) is then refined (``DPGrid.refine``, module
+``refine``): with its compressor schedule fixed, its secondary schedule and charge modes
+are re-solved by a one-dimensional DP on a 0.25 Wh battery grid, which resolves the
+"one more run" cliffs that the temperature interpolation smears (about 3 ms; the refined
+plan is kept only if its exact J is lower). In a closed loop, :class:`WarmDP` centres the
+tube on the previous plan instead (one step on, offset to the measured energy), which
+saves the guide pass.
 
 What the grid stores at stage k (k >= 1) is
 
@@ -58,10 +62,14 @@ just be cooled without freezing), and states within a cell of such a cliff are m
 Those cliffs sit at every energy level from which the rest of the night's loads can just be
 carried, not only near e_lo, so the error shrinks only about linearly with the E spacing:
 this is why the second pass is fine in E (1.25 Wh) and narrow (a tube) rather than fine
-everywhere. ``hems bench`` measures what is left against HiGHS and a grid 4x finer.
+everywhere. Where the cliff's energy depends on the fridge temperature, interpolating
+between two rows smears it over much more than an E cell; the refinement removes that part
+for the secondary schedule, not for the compressor's (a plan that should shift a compressor
+run to afford a fan-and-light step keeps that error). ``hems bench`` measures what is left
+against HiGHS and a grid 4x finer.
 
 Speed (a 144-step solve takes about 25 ms warm-started, 45 ms with the guide pass, in
-plain numpy on one core):
+plain numpy on one core, refinement included):
 
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
   interpolation along T is a row gather of S and of its row differences per (k, u_fr),
@@ -104,6 +112,7 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
+from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
 
 _BIG = 1e30  # value of an infeasible successor (finite, so the arithmetic stays clean)
 _TOL_E = 1e-9  # the tolerances of simulate_model's feasibility test
@@ -128,7 +137,9 @@ class DPGrid:
     range, with the spacing widened where more than ``max_e_cells`` cells would be needed.
     ``dtype`` is the float type of the value arrays: float32 is about twice as fast and,
     with the offsets described in the module docstring, resolves the objective to ~1e-4
-    near good states.
+    near good states. ``refine`` re-solves the secondary schedule and charge modes of the
+    plan on a fine battery grid with its compressor schedule fixed (``refine``); None
+    skips it.
     """
 
     t_step_c: float = 0.1
@@ -139,6 +150,7 @@ class DPGrid:
     guide: tuple[float, float] | None = (0.2, 20.0)
     tube_half_width_wh: float = 200.0
     max_e_cells: int = 432  # 5400 - 1080 Wh at 10 Wh; beyond it the spacing grows
+    refine: RefineGrid | None = DEFAULT_REFINE
 
     def __post_init__(self) -> None:
         for name in ("t_step_c", "e_step_wh", "t_coarse_step_c", "tube_half_width_wh"):
@@ -551,11 +563,35 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
         n_states = sum(p.n_states for _, p in passes)
         n_passes = len(passes)
     plan = best.plan
+    refined = None if grid.refine is None else refine_plan(model, inputs, plan, grid.refine,
+                                                           acts)
+    if refined is not None:
+        plan = refined
     plan.solve_time_s = time.perf_counter() - t_start
     plan.info = {"value_estimate": best.value_estimate, "n_states": float(n_states),
                  "n_t": float(best.n_rows), "n_e": float(best.n_cols),
-                 "from_guide": float(from_guide), "n_passes": float(n_passes)}
+                 "from_guide": float(from_guide), "n_passes": float(n_passes),
+                 "refined": float(refined is not None),
+                 "refine_gain": best.plan.objective - plan.objective}
     return plan
+
+
+def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
+                refine: RefineGrid = DEFAULT_REFINE,
+                acts: list[list[_Action]] | None = None) -> Plan | None:
+    """``plan`` with its secondary schedule and charge modes re-solved on ``refine``'s
+    battery grid and its compressor schedule kept (see ``refine``); None if that is not
+    strictly better in exact J or ``plan`` is not feasible."""
+    if plan.status != "optimal":
+        return None
+    if acts is None:
+        _check(model, inputs)
+        acts = _actions(model, inputs)
+    windows = _tube_windows(model, refine.e_step_wh, refine.half_width_wh,
+                            _battery_path(inputs, plan))
+    out = refine_secondary(model, inputs, plan, acts, windows.lo, windows.hi,
+                           windows.step_wh, windows.cells)
+    return None if out is None else out[0]
 
 
 def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,

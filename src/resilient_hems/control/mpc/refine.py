@@ -1,0 +1,179 @@
+"""A plan's secondary schedule and charge modes re-solved on a fine battery grid, with its
+compressor schedule fixed.
+
+Why: the two-dimensional DP (``dp``) interpolates its value function in the fridge
+temperature as well as in the battery energy, and where the energy at which the battery can
+just carry one more secondary step through the night depends on the temperature, that cliff
+is smeared over a whole temperature cell: the plan may then serve one step early in the
+horizon where the optimum skips it to serve two later ones (the worst solve of the bench
+week, 1.2 % above the best J, was of this kind). With the compressor schedule fixed the
+fridge trajectory, its slack and its energy are fixed too, so what is left is a
+one-dimensional problem in E that a fine grid (0.25 Wh) solves in a few milliseconds,
+cliffs included to within a grid cell.
+
+Method: backward value iteration over per-stage windows of E (a tube around the plan's
+battery path, the same windows as the DP's tube pass) with linear interpolation, using the
+DP's actions that share the plan's compressor decision; a charge clipped at ``e_hi`` lands
+on ``e_hi`` with its Gamma recomputed. Then a forward pass from the measured energy picks,
+at each step, the action minimising stage cost + interpolated value at the exact successor,
+and the result is replayed by ``simulate_model``. The refined plan replaces the DP's only
+if it is feasible and its exact J is lower, so refinement never makes a plan worse.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from resilient_hems.control.mpc.problem import (
+    ControllerModel,
+    HorizonInputs,
+    Plan,
+    objective,
+    simulate_model,
+)
+
+_BIG = 1e30
+_SNAP = 1e-9  # shifts this close to a whole number of cells are taken as whole
+_TOL_E = 1e-9  # simulate_model's tolerance on e_lo
+
+
+@dataclass(frozen=True)
+class RefineGrid:
+    """Battery grid of the refinement: spacing ``e_step_wh`` in a tube of
+    +- ``half_width_wh`` around the plan's battery path."""
+
+    e_step_wh: float = 0.25
+    half_width_wh: float = 300.0
+
+    def __post_init__(self) -> None:
+        for name in ("e_step_wh", "half_width_wh"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"RefineGrid.{name} must be positive, got {getattr(self, name)}")
+
+
+DEFAULT_REFINE = RefineGrid()
+
+# (u_fr, u_s, fast, net, cap, delta, cost): the DP's action tuples (dp._Action)
+Action = tuple[int, int, bool, float, float, float, float]
+
+
+def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
+                     actions: list[list[Action]], lo: np.ndarray, hi: np.ndarray,
+                     step_wh: float, cells: int) -> tuple[Plan, np.ndarray] | None:
+    """The best plan with ``plan``'s compressor schedule on the given E windows (stage k
+    holds global columns lo[k]..hi[k] of the grid e_lo + step_wh * c, c = 0..cells), or
+    None if it is not strictly better than ``plan`` in exact J. Returns (plan, fast)."""
+    n = model.n
+    u_fr = np.asarray(plan.u_fr).round().astype(int)
+    acts = [[a for a in actions[k] if a[0] == u_fr[k]] for k in range(n)]
+    if any(not stage for stage in acts):
+        return None
+    values = _backward(model, acts, lo, hi, step_wh, cells)
+    u_s, fast = _forward(model, inputs, acts, values, lo, step_wh)
+    if u_s is None:
+        return None
+    gamma, t_fr, e_bat, ok = simulate_model(model, inputs, plan.u_fr, u_s, fast)
+    if not ok.all():
+        return None
+    value = objective(model, u_s, gamma, t_fr, e_bat)
+    if not value < plan.objective - 1e-9 * max(1.0, abs(plan.objective)):
+        return None
+    refined = Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
+                   t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status="optimal")
+    return refined, fast
+
+
+def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
+              hi: np.ndarray, he: float, cells: int) -> list[np.ndarray]:
+    """V_k on every stage's window: the cost of steps k..N-1 from E (exact stage costs,
+    value at the successor interpolated); cells outside a window are infeasible."""
+    n, w = model.n, model.weights
+    unit, eta_c = model.charge_unit_wh, model.eta_charge
+    nodes = model.e_lo_wh + he * np.arange(cells + 1)
+    gamma_clip = (model.e_hi_wh - nodes) / (eta_c * unit)
+    clip_base = (w.gamma * gamma_clip + w.fast * np.maximum(gamma_clip - 1.0, 0.0)
+                 - w.battery * (model.e_hi_wh - nodes))
+    values: list[np.ndarray] = [np.empty(0)] * (n + 1)
+    values[n] = np.zeros(hi[n] - lo[n] + 1)
+    for k in range(n - 1, -1, -1):
+        vn = values[k + 1]
+        dvn = vn[1:] - vn[:-1]
+        wk, wn = hi[k] - lo[k] + 1, len(vn)
+        dm = int(lo[k] - lo[k + 1])
+        best = np.full(wk, _BIG)
+        tmp = np.empty(wk)
+        top_local = cells - lo[k + 1] if hi[k + 1] == cells else None
+        for a in acts[k]:
+            delta, cost = a[5], a[6]
+            s = delta / he
+            if abs(s - round(s)) < _SNAP:
+                s = float(round(s))
+            m = math.floor(s)
+            f = s - m
+            mm = m + dm
+            j0, j1 = max(0, -mm), min(wk, wn - mm - (1 if f > 0.0 else 0))
+            if j1 > j0:
+                seg = tmp[:j1 - j0]
+                if f > 0.0:
+                    np.multiply(dvn[j0 + mm:j1 + mm], f, out=seg)
+                    seg += vn[j0 + mm:j1 + mm]
+                else:
+                    seg[:] = vn[j0 + mm:j1 + mm]
+                seg += cost - w.battery * delta  # -battery_w E' less the -battery_w E added below
+                np.minimum(best[j0:j1], seg, out=best[j0:j1])
+            if s > 0.0 and top_local is not None:  # charges clipped at e_hi land on e_hi
+                jc = max(math.ceil(cells - s - 1e-12), int(lo[k]))
+                if jc <= hi[k]:
+                    q = clip_base[jc:hi[k] + 1] + (vn[top_local] - w.secondary * (n - k) * a[1])
+                    blk = best[jc - lo[k]:]
+                    np.minimum(blk, q, out=blk)
+        best -= w.battery * nodes[lo[k]:hi[k] + 1]
+        values[k] = best
+    return values
+
+
+def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Action]],
+             values: list[np.ndarray], lo: np.ndarray, he: float
+             ) -> tuple[np.ndarray | None, np.ndarray]:
+    n, w = model.n, model.weights
+    unit, eta_c, eta_d = model.charge_unit_wh, model.eta_charge, model.eta_discharge
+    e_lo, e_hi = model.e_lo_wh, model.e_hi_wh
+    u_s = np.zeros(n)
+    fast = np.zeros(n, dtype=bool)
+    e_cur = float(inputs.e_bat0_wh)
+    for k in range(n):
+        vn = values[k + 1]
+        best, choice, e_next = _BIG, None, e_cur
+        for a in acts[k]:
+            _, us, _, net, cap, _, cost = a
+            if net >= 0:
+                charge = min(net, cap, max(e_hi - e_cur, 0.0) / eta_c)
+                en = e_cur + eta_c * charge
+                if charge < min(net, cap):  # clipped at e_hi: the Gamma terms change
+                    gamma = charge / unit
+                    cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
+                            - w.secondary * (n - k) * us)
+            else:
+                en = e_cur + net / eta_d
+                if en < e_lo - _TOL_E:
+                    continue
+            total = cost - w.battery * en + _interp(vn, (en - e_lo) / he - lo[k + 1])
+            if total < best:
+                best, choice, e_next = total, a, en
+        if choice is None or best >= _BIG / 2:
+            return None, fast
+        u_s[k], fast[k] = choice[1], choice[2]
+        e_cur = e_next
+    return u_s, fast
+
+
+def _interp(v: np.ndarray, x: float) -> float:
+    last = len(v) - 1
+    if x < -1e-6 or x > last + 1e-6 or last < 1:
+        return _BIG
+    j = min(max(math.floor(x), 0), last - 1)
+    f = min(max(x - j, 0.0), 1.0)
+    return float(v[j] + f * (v[j + 1] - v[j]))
