@@ -23,12 +23,19 @@ import numpy as np
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc.dp import DPGrid, solve_dp
 from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
+from resilient_hems.control.mpc.refine import RefineGrid
 from resilient_hems.exogenous import build_exogenous
 
 GRIDS = {
-    "full range 0.1C x 20Wh (shipped before the tube)": DPGrid(e_step_wh=20.0, guide=None),
-    "full range 0.1C x 2.5Wh": DPGrid(e_step_wh=2.5, guide=None, max_e_cells=100_000),
-    "shipped: 0.1C x 1.25Wh in +-200Wh of 0.2C x 20Wh": DPGrid(),
+    "full range 0.1C x 20Wh (shipped before the tube)": DPGrid(e_step_wh=20.0, guide=None,
+                                                               refine=None),
+    "full range 0.1C x 2.5Wh, no refinement": DPGrid(e_step_wh=2.5, guide=None,
+                                                     max_e_cells=100_000, refine=None),
+    "0.1C x 1.25Wh in +-200Wh of 0.2C x 20Wh, no refinement (shipped at 215fa27)":
+        DPGrid(refine=None),
+    "shipped: the same, refined 0.25Wh in +-300Wh": DPGrid(),
+    "refinement 0.5Wh": DPGrid(refine=RefineGrid(e_step_wh=0.5)),
+    "refinement +-150Wh": DPGrid(refine=RefineGrid(half_width_wh=150.0)),
     "guide 0.2C x 40Wh": DPGrid(guide=(0.2, 40.0)),
     "tube +-400Wh": DPGrid(tube_half_width_wh=400.0),
     "0.05C x 1.25Wh tube": DPGrid(t_step_c=0.05),
@@ -69,7 +76,7 @@ def main() -> None:
                "n_above_0.5pct": int((g > 0.005).sum()), "n_above_1pct": int((g > 0.01).sum()),
                "time_median_s": float(np.median(t)), "time_max_s": float(t.max())}
         rows.append(row)
-        print(f"{label:52s} gap p50 {100 * row['gap_median']:.3f} % max "
+        print(f"{label:60s} gap p50 {100 * row['gap_median']:.3f} % max "
               f"{100 * row['gap_max']:.2f} % (>0.5 %: {row['n_above_0.5pct']}, >1 %: "
               f"{row['n_above_1pct']}) | ms p50 {1e3 * row['time_median_s']:.0f} max "
               f"{1e3 * row['time_max_s']:.0f}", flush=True)

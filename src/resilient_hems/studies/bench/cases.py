@@ -207,10 +207,12 @@ def solver_label(spec: CaseSpec) -> str:
 
 
 def grid_label(g: DPGrid) -> str:
-    """E.g. 'dp 0.1C x 1.25Wh in +-200Wh of 0.2C x 20Wh'."""
+    """E.g. 'dp 0.1C x 1.25Wh in +-200Wh of 0.2C x 20Wh, refined 0.25Wh in +-300Wh'."""
     label = f"dp {g.t_step_c:g}C x {g.e_step_wh:g}Wh"
     if g.guide is not None:
         label += f" in +-{g.tube_half_width_wh:g}Wh of {g.guide[0]:g}C x {g.guide[1]:g}Wh"
+    if g.refine is not None:
+        label += f", refined {g.refine.e_step_wh:g}Wh in +-{g.refine.half_width_wh:g}Wh"
     return label
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from resilient_hems.control.mpc.dp import DPGrid
+from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid
 from resilient_hems.sim.loop import Progress
 
 CASES = ("mpc", "mpc_paper", "baseline", "quality", "pulp_highs", "pulp_cbc")
@@ -35,9 +36,11 @@ SHIPPED_GRID = DPGrid()
 FINE_GRID = replace(SHIPPED_GRID, t_step_c=SHIPPED_GRID.t_step_c / 2,
                     e_step_wh=SHIPPED_GRID.e_step_wh / 2,
                     t_coarse_step_c=SHIPPED_GRID.t_coarse_step_c / 2,
-                    tube_half_width_wh=2 * SHIPPED_GRID.tube_half_width_wh)
+                    tube_half_width_wh=2 * SHIPPED_GRID.tube_half_width_wh,
+                    refine=RefineGrid(DEFAULT_REFINE.e_step_wh / 2,
+                                      2 * DEFAULT_REFINE.half_width_wh))
 """Reference grid: half the shipped spacing in both states (4x the cells), coarse part too,
-and a tube twice as wide."""
+and a tube twice as wide; the refinement's battery grid likewise halved and twice as wide."""
 
 TARGETS = {
     "solve_time_p95_s": 0.1,
