@@ -196,6 +196,10 @@ def bench(
     limit_s: Annotated[
         float | None, typer.Option(min=0.01, help="per-solve time limit of (b) and (c) [s]")
     ] = None,
+    check_every: Annotated[
+        int | None, typer.Option(min=1, help="steps between the mpc loop's solves checked "
+                                 "against the 4x finer DP grid (default: every solve)")
+    ] = None,
     quick: Annotated[
         bool, typer.Option("--quick", help="for CI: 1 day, few samples, short limits")
     ] = False,
@@ -218,6 +222,8 @@ def bench(
                 chosen["sample_every"] = sample_every
             if limit_s is not None:
                 chosen["limit_s"] = limit_s
+            if check_every is not None:
+                chosen["check_every"] = check_every
             opts = quick_options(**chosen) if quick else BenchOptions(days=days, **chosen)
         except ValueError as err:
             raise UserError(str(err)) from None

@@ -119,7 +119,7 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     _no_nan(text)
     data = json.loads(text)
     for key in ("commit", "machine", "versions", "cases", "comparisons", "quality",
-                "targets", "options"):
+                "every_solve", "targets", "options"):
         assert key in data
     assert data["machine"]["cpu_count"] >= 1
     for dist in ("highspy", "pulp"):
@@ -158,6 +158,18 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
                                 "objective_within_guarantee"}
     assert all(isinstance(v, bool) for v in q["checks"].values())
     assert q["objective_gap"]["n_samples"] == len(q["samples"]) >= 1
+    every = data["every_solve"]
+    assert every["check_every"] == 24 and every["n_solves"] == 144
+    assert every["n_checked"] == every["n_compared"] == 6  # steps 0, 24, ..., 120
+    assert every["gap_median"] <= every["gap_p95"] <= every["gap_max"]
+    gaps = [w["gap_vs_fine"] for w in every["worst"]]
+    assert gaps == sorted(gaps, reverse=True) and gaps[0] == every["gap_max"]
+    for w in every["worst"]:
+        assert w["step"] % 24 == 0
+        assert w["gap_vs_fine"] == pytest.approx(
+            (w["objective"] - w["fine_objective"]) / abs(w["fine_objective"]), rel=1e-9)
+    assert every["n_above_guarantee"] == len(every["above_guarantee"])
+    assert all(w["gap_vs_fine"] > 0.01 for w in every["above_guarantee"])
     assert all(t["pass"] in (True, False, None) for t in data["targets"])
     assert not math.isnan(data["bench_wall_s"])
     assert np.isfinite(data["bench_process_peak_rss_mb"])

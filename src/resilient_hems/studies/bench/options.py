@@ -68,6 +68,7 @@ class BenchOptions:
     ref_limit_s: float = 20.0  # time limit of the HiGHS reference on sampled horizons
     ref_loop_limit_s: float = 5.0  # its limit per step of the 1-day reference closed loop
     quality_every: int = 12  # steps between the 1-day solves checked against the bound
+    check_every: int = 1  # steps between the mpc loop's solves checked against FINE_GRID
     threads: int = 1  # solver threads of (b), (c) and the reference
     reference: str = "milp"  # 1-day reference loop: "milp" (fine DP + HiGHS) or "dp_fine"
     isolate: bool = True  # each closed loop in a fresh process (peak RSS per case)
@@ -82,7 +83,7 @@ class BenchOptions:
             )
         if self.days < 1:
             raise ValueError(f"days must be >= 1, got {self.days}")
-        for name in ("sample_every", "quality_every"):
+        for name in ("sample_every", "quality_every", "check_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.reference not in ("milp", "dp_fine"):
@@ -95,7 +96,7 @@ class BenchOptions:
 def quick_options(**overrides: Any) -> BenchOptions:
     """Settings for CI: one day, a few samples, short limits."""
     base = {"days": 1, "sample_every": 72, "limit_s": 1.0, "ref_limit_s": 1.0,
-            "quality_every": 72, "reference": "dp_fine", "quick": True}
+            "quality_every": 72, "check_every": 24, "reference": "dp_fine", "quick": True}
     return BenchOptions(**{**base, **overrides})
 
 

@@ -125,6 +125,26 @@ def quality_rows(result: dict[str, Any]) -> list[list[str]]:
     ]
 
 
+EVERY_COLUMNS = ("every solve of the mpc loop", "value")
+
+
+def every_solve_rows(result: dict[str, Any]) -> list[list[str]]:
+    e = result.get("every_solve")
+    if not e:
+        return []
+    worst = ", ".join(f"step {w['step']}: {fmt_gap(w['gap_vs_fine'])}" for w in e["worst"][:3])
+    return [
+        ["solves checked / used", f"{e['n_compared']} / {e['n_solves']} (every "
+                                  f"{e['check_every']})"],
+        ["J gap vs the finer grid p50/p95/max",
+         _slash(fmt_gap(e["gap_median"]), fmt_gap(e["gap_p95"]), fmt_gap(e["gap_max"]))],
+        ["solves better than the finer grid", str(e["n_better_than_fine"])],
+        ["solves above the guarantee", str(e["n_above_guarantee"])],
+        ["worst", worst],
+        ["finer grid ms p50 (cold)", _ms(e["fine_time_median_s"])],
+    ]
+
+
 def tables(result: dict[str, Any]) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
     """(title, columns, rows) of every table, for the CLI (rich) and for markdown."""
     out = [("Closed-loop cases", CASE_COLUMNS, case_rows(result))]
@@ -137,6 +157,9 @@ def tables(result: dict[str, Any]) -> list[tuple[str, tuple[str, ...], list[list
     if result.get("quality"):
         out.append((f"Quality check against {result['quality']['reference_method']}",
                      QUALITY_COLUMNS, quality_rows(result)))
+    if result.get("every_solve"):
+        out.append((f"Every solve against {result['every_solve']['reference']} at the same "
+                    "measured state", EVERY_COLUMNS, every_solve_rows(result)))
     out.append(("Targets (default MPC)", TARGET_COLUMNS, target_rows(result)))
     return out
 

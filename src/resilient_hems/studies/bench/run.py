@@ -30,7 +30,11 @@ from resilient_hems.studies.bench.options import (
     BenchOptions,
     ProgressFactory,
 )
-from resilient_hems.studies.bench.sampling import compare_on_sample, quality_check
+from resilient_hems.studies.bench.sampling import (
+    compare_on_sample,
+    every_solve_check,
+    quality_check,
+)
 
 
 def _measured_gap(comp: dict[str, Any] | None) -> dict[str, Any]:
@@ -86,6 +90,12 @@ def run_bench(
         n_samples = len(range(0, len(res["ts"]), opts.sample_every))
         comparisons[name] = compare_on_sample(name, spec, res, exo, opts, methods,
                                               bar(f"sample {name}", n_samples))
+    every_solve = None
+    if "mpc" in runs and exo is not None:
+        spec, res = runs["mpc"]
+        n_checked = len(range(0, len(res["ts"]), opts.check_every))
+        every_solve = every_solve_check("mpc", spec, res, exo, opts,
+                                        bar("every solve vs finer grid", n_checked))
 
     quality = None
     quality_cases = []
@@ -126,6 +136,7 @@ def run_bench(
         "cases": cases,
         "comparisons": list(comparisons.values()),
         "quality": quality,
+        "every_solve": every_solve,
     }
     result["targets"] = evaluate_targets(result)
     result["bench_process_peak_rss_mb"] = peak_rss_mb()
@@ -152,6 +163,13 @@ def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
             s = comp["stats"]["shipped"]
             add("sampled solves proven within it by a HiGHS bound",
                 f"{s['n_proven_within_guarantee']}/{s['n']}", "reported", True)
+        every = result.get("every_solve")
+        if every is not None and every["n_compared"]:
+            add(f"every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
+                every["gap_max"],
+                f"<= {GUARANTEE_REL_GAP:g}", bool(every["gap_max"] <= GUARANTEE_REL_GAP))
+            add("solves above it (reported by step in the JSON)",
+                every["n_above_guarantee"], "reported", True)
         for key, label in (("solve_time_p95_s", "per-solve p95 (s)"),
                            ("solve_time_max_s", "per-solve max (s)"),
                            ("closed_loop_s", f"closed loop incl. build (s), {mpc['days']:g} d"),

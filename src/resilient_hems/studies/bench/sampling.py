@@ -22,7 +22,7 @@ from resilient_hems.control.mpc.problem import (
 )
 from resilient_hems.exogenous import Exogenous
 from resilient_hems.sim.loop import Progress
-from resilient_hems.studies.bench.cases import CaseSpec, mpc_of, solver_label
+from resilient_hems.studies.bench.cases import CaseSpec, grid_label, mpc_of, solver_label
 from resilient_hems.studies.bench.environment import quiet_stdout
 from resilient_hems.studies.bench.options import FINE_GRID, GUARANTEE_REL_GAP, BenchOptions
 from resilient_hems.studies.bench.pulp_model import solve_pulp
@@ -219,4 +219,58 @@ def quality_check(
                 g.size == len(steps) and g.size > 0 and g.max() <= GUARANTEE_REL_GAP),
         },
         "samples": samples,
+    }
+
+
+# ---- every closed-loop solve against the finer grid -------------------------------------
+
+
+def every_solve_check(name: str, spec: CaseSpec, run: dict[str, Any], exo: Exogenous,
+                      opts: BenchOptions, progress: Progress | None = None) -> dict[str, Any]:
+    """Every ``check_every``-th solve of a recorded closed loop (all by default): the J the
+    controller's own solve reached (warm-started, as it ran) against the DP on FINE_GRID
+    solved cold at the same measured state.
+
+    This covers every solve where the HiGHS comparison covers samples; it is a check, not a
+    proof: the finer grid is an approximation too (on the sampled horizons it is never
+    better than the best J found). Solves more than the guarantee above it are listed."""
+    model = controller_model(spec.cfg)
+    ts = run["ts"]
+    used = (ts["source"].astype(str) == "mpc").to_numpy()
+    steps = [k for k in range(0, len(ts), opts.check_every) if used[k]]
+    gaps, worst, t_fine = [], [], []
+    for i, k in enumerate(steps):
+        row = ts.iloc[k]
+        inp = HorizonInputs(
+            t_fr0_c=float(row["measured_t_fr_c"]), e_bat0_wh=float(row["measured_e_bat_wh"]),
+            pv_wh=exo.pv_wh[k:k + model.n], t_house_c=exo.t_house_c[k:k + model.n],
+            secondary_wh=exo.secondary_wh[k:k + model.n])
+        fine, elapsed = timed(lambda inp=inp: solve_dp(model, inp, FINE_GRID))
+        t_fine.append(elapsed)
+        gap = gap_vs(float(row["objective"]), fine.objective if fine.status == "optimal"
+                     else None)
+        if gap is not None:
+            gaps.append(gap)
+            worst.append({"step": k, "gap_vs_fine": gap, "objective": float(row["objective"]),
+                          "fine_objective": fine.objective})
+        if progress is not None:
+            progress(i + 1, len(steps))
+    g = np.array(gaps)
+    worst.sort(key=lambda w: -w["gap_vs_fine"])
+    above = [w for w in worst if w["gap_vs_fine"] > GUARANTEE_REL_GAP]
+    return {
+        "case": name,
+        "check_every": opts.check_every,
+        "reference": grid_label(FINE_GRID),
+        "n_solves": int(used.sum()),
+        "n_checked": len(steps),
+        "n_compared": int(g.size),
+        "gap_median": percentile(g, 50),
+        "gap_p95": percentile(g, 95),
+        "gap_max": float(g.max()) if g.size else None,
+        "n_better_than_fine": int((g < -1e-9).sum()),
+        "n_above_guarantee": len(above),
+        "above_guarantee": above,
+        "worst": worst[:10],
+        "fine_time_median_s": percentile(np.array(t_fine), 50),
     }
