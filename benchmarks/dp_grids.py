@@ -19,12 +19,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from sampled import sampled_horizons
 
-from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc.dp import DPGrid, solve_dp
-from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
 from resilient_hems.control.mpc.refine import RefineGrid
-from resilient_hems.exogenous import build_exogenous
 
 GRIDS = {
     "full range 0.1C x 20Wh (shipped before the tube)": DPGrid(e_step_wh=20.0, guide=None,
@@ -49,18 +47,7 @@ def main() -> None:
     ap.add_argument("--case", default="mpc", help="which comparison's samples (mpc, mpc_paper)")
     ap.add_argument("--out", type=Path, default=Path("dp_grids.json"))
     args = ap.parse_args()
-    result = json.loads(args.bench_json.read_text())
-    comp = next(c for c in result["comparisons"] if c["case"] == args.case)
-    overrides = {"mpc": {}, "mpc_paper": {"weights": "paper", "controller_model": "paper"}}
-    cfg = ScenarioConfig().updated(controller=overrides[args.case],
-                                   simulation={"days": float(result["scenario"]["days"])})
-    exo = build_exogenous(cfg)
-    model = controller_model(cfg)
-    n = model.n
-    samples = [s for s in comp["samples"] if s["best_objective"] is not None]
-    horizons = [HorizonInputs(s["t_fr0_c"], s["e_bat0_wh"], exo.pv_wh[s["step"]:s["step"] + n],
-                              exo.t_house_c[s["step"]:s["step"] + n],
-                              exo.secondary_wh[s["step"]:s["step"] + n]) for s in samples]
+    result, model, samples, horizons = sampled_horizons(args.bench_json, args.case)
     rows = []
     for label, grid in GRIDS.items():
         gaps, times = [], []
