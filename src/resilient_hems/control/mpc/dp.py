@@ -529,7 +529,9 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
     ``objective`` its exact J and ``info`` = {"value_estimate": V_0(T0, E0) from the grid
     of the pass that made the plan, "n_states": grid cells evaluated over all passes,
     "n_t", "n_e": rows and columns of the chosen pass at stage 0, "from_guide": 1 if the
-    guide pass's plan was the best one, "n_passes": passes run}. ``status`` is "optimal",
+    guide pass's plan was the best one, "n_passes": passes run, "refined": 1 if the
+    refinement (``grid.refine``) improved the plan, "refine_gain": the decrease in J it
+    brought}. ``status`` is "optimal",
     or "infeasible" if at some step no action respects the hard limits (the plan then
     takes the least violating action there).
     """
