@@ -200,6 +200,13 @@ def bench(
         int | None, typer.Option(min=1, help="steps between the mpc loop's solves checked "
                                  "against the 4x finer DP grid (default: every solve)")
     ] = None,
+    certify_s: Annotated[
+        float | None, typer.Option(min=0.01, help="also prove each checked solve: HiGHS's dual "
+                                   "bound in this time limit per solve [s] (default: off)")
+    ] = None,
+    jobs: Annotated[
+        int, typer.Option(min=1, help="worker processes of the every-solve check")
+    ] = 1,
     quick: Annotated[
         bool, typer.Option("--quick", help="for CI: 1 day, few samples, short limits")
     ] = False,
@@ -224,6 +231,9 @@ def bench(
                 chosen["limit_s"] = limit_s
             if check_every is not None:
                 chosen["check_every"] = check_every
+            if certify_s is not None:
+                chosen["certify_limit_s"] = certify_s
+            chosen["check_jobs"] = jobs
             opts = quick_options(**chosen) if quick else BenchOptions(days=days, **chosen)
         except ValueError as err:
             raise UserError(str(err)) from None

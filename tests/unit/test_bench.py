@@ -173,3 +173,26 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     assert all(t["pass"] in (True, False, None) for t in data["targets"])
     assert not math.isnan(data["bench_wall_s"])
     assert np.isfinite(data["bench_process_peak_rss_mb"])
+
+
+def test_every_solve_summary_certifies_against_the_bound() -> None:
+    """Hand-made checks: a solve is certified when (J - bound) / |bound| <= 1 %, and every
+    other one (no bound, or a bound too far) is listed, worst first."""
+    from resilient_hems.studies.bench.sampling import _Check, _every_solve_summary
+
+    opts = BenchOptions(certify_limit_s=5.0)
+    shipped = {0: -1000.0, 1: -1000.0, 2: -990.0, 3: -500.0}
+    checks = {
+        0: _Check(-1000.0, 0.1, bound=-1005.0, highs_status="optimal", highs_time_s=1.0),
+        1: _Check(-1002.0, 0.1, bound=-1020.0, highs_status="time_limit", highs_time_s=5.0),
+        2: _Check(-1000.0, 0.1, bound=-1001.0, highs_status="optimal", highs_time_s=2.0),
+        3: _Check(-500.0, 0.1, bound=None, highs_status="error", highs_time_s=0.1),
+    }
+    out = _every_solve_summary("mpc", opts, 4, [0, 1, 2, 3], shipped, checks)
+    # gaps vs the finer DP: 0, 2/1002, 10/1000, 0 ; vs the bound: 5/1005, 20/1020, 11/1001
+    assert out["gap_max"] == pytest.approx(0.01)
+    assert out["n_above_guarantee"] == 0  # 1 % exactly is within it
+    assert out["n_certified"] == 1  # only step 0: 0.50 %
+    assert [r["step"] for r in out["not_certified"]] == [3, 1, 2]  # no bound counts as worst
+    assert out["certified_gap_max"] == pytest.approx(20.0 / 1020.0)
+    assert out["highs_time_median_s"] == pytest.approx(1.5)

@@ -69,6 +69,8 @@ class BenchOptions:
     ref_loop_limit_s: float = 5.0  # its limit per step of the 1-day reference closed loop
     quality_every: int = 12  # steps between the 1-day solves checked against the bound
     check_every: int = 1  # steps between the mpc loop's solves checked against FINE_GRID
+    certify_limit_s: float | None = None  # HiGHS limit per checked solve for a proof; None: no
+    check_jobs: int = 1  # worker processes of the every-solve check
     threads: int = 1  # solver threads of (b), (c) and the reference
     reference: str = "milp"  # 1-day reference loop: "milp" (fine DP + HiGHS) or "dp_fine"
     isolate: bool = True  # each closed loop in a fresh process (peak RSS per case)
@@ -83,7 +85,7 @@ class BenchOptions:
             )
         if self.days < 1:
             raise ValueError(f"days must be >= 1, got {self.days}")
-        for name in ("sample_every", "quality_every", "check_every"):
+        for name in ("sample_every", "quality_every", "check_every", "check_jobs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.reference not in ("milp", "dp_fine"):
@@ -91,6 +93,8 @@ class BenchOptions:
         for name in ("limit_s", "ref_limit_s", "ref_loop_limit_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.certify_limit_s is not None and not self.certify_limit_s > 0:
+            raise ValueError(f"certify_limit_s must be positive, got {self.certify_limit_s}")
 
 
 def quick_options(**overrides: Any) -> BenchOptions:

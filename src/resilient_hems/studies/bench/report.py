@@ -133,7 +133,7 @@ def every_solve_rows(result: dict[str, Any]) -> list[list[str]]:
     if not e:
         return []
     worst = ", ".join(f"step {w['step']}: {fmt_gap(w['gap_vs_fine'])}" for w in e["worst"][:3])
-    return [
+    rows = [
         ["solves checked / used", f"{e['n_compared']} / {e['n_solves']} (every "
                                   f"{e['check_every']})"],
         ["J gap vs the finer grid p50/p95/max",
@@ -143,6 +143,18 @@ def every_solve_rows(result: dict[str, Any]) -> list[list[str]]:
         ["worst", worst],
         ["finer grid ms p50 (cold)", _ms(e["fine_time_median_s"])],
     ]
+    if e.get("certify_limit_s") is not None:
+        open_ = ", ".join(f"step {r['step']}: {fmt_gap(r['gap_vs_bound'])}"
+                          for r in e["not_certified"][:3])
+        rows += [
+            [f"proven within the guarantee by HiGHS ({e['certify_limit_s']:g} s each)",
+             f"{e['n_certified']} / {e['n_checked']}"],
+            ["J gap vs HiGHS bound p50/max",
+             _slash(fmt_gap(e["certified_gap_median"]), fmt_gap(e["certified_gap_max"]))],
+            ["not proven (worst)", open_],
+            ["HiGHS ms p50", _ms(e["highs_time_median_s"])],
+        ]
+    return rows
 
 
 def tables(result: dict[str, Any]) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:

@@ -170,6 +170,10 @@ def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
                 f"<= {GUARANTEE_REL_GAP:g}", bool(every["gap_max"] <= GUARANTEE_REL_GAP))
             add("solves above it (reported by step in the JSON)",
                 every["n_above_guarantee"], "reported", True)
+            if every.get("certify_limit_s") is not None:
+                add(f"every solve proven within {GUARANTEE_REL_GAP:g} by a HiGHS bound "
+                    f"({every['certify_limit_s']:g} s each; the rest reported)",
+                    f"{every['n_certified']}/{every['n_checked']}", "reported", True)
         for key, label in (("solve_time_p95_s", "per-solve p95 (s)"),
                            ("solve_time_max_s", "per-solve max (s)"),
                            ("closed_loop_s", f"closed loop incl. build (s), {mpc['days']:g} d"),

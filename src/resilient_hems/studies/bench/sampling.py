@@ -3,8 +3,10 @@ check against the reference."""
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Sequence
-from dataclasses import asdict
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -225,52 +227,121 @@ def quality_check(
 # ---- every closed-loop solve against the finer grid -------------------------------------
 
 
+@dataclass(frozen=True)
+class _Check:
+    """What one solve's check found: the finer grid's J and, if asked, HiGHS's bound."""
+
+    fine_objective: float | None
+    fine_time_s: float
+    bound: float | None = None
+    highs_status: str | None = None
+    highs_time_s: float | None = None
+
+
+_WORKER_MILP: dict[tuple[ControllerModel, float], MILPSolver] = {}
+
+
+def _check_one(model: ControllerModel, inp: HorizonInputs, certify_limit_s: float | None
+               ) -> _Check:
+    """The finer DP at this state, then (if asked) HiGHS from its plan for a dual bound.
+    Runs in worker processes: one in-place MILP per process and model."""
+    fine, elapsed = timed(lambda: solve_dp(model, inp, FINE_GRID))
+    fine_j = fine.objective if fine.status == "optimal" else None
+    if certify_limit_s is None:
+        return _Check(fine_j, elapsed)
+    key = (model, certify_limit_s)
+    if key not in _WORKER_MILP:
+        with quiet_stdout():
+            _WORKER_MILP[key] = MILPSolver(model, MILPOptions(
+                mip_rel_gap=GUARANTEE_REL_GAP, time_limit_s=certify_limit_s, threads=1))
+    plan, t_highs = timed(lambda: _WORKER_MILP[key].solve(
+        inp, start=fine if fine.status == "optimal" else None))
+    bound = plan.info.get("dual_bound")
+    return _Check(fine_j, elapsed, float(bound) if bound is not None else None, plan.status,
+                  t_highs)
+
+
 def every_solve_check(name: str, spec: CaseSpec, run: dict[str, Any], exo: Exogenous,
                       opts: BenchOptions, progress: Progress | None = None) -> dict[str, Any]:
     """Every ``check_every``-th solve of a recorded closed loop (all by default): the J the
     controller's own solve reached (warm-started, as it ran) against the DP on FINE_GRID
-    solved cold at the same measured state.
+    solved cold at the same measured state, and, with ``opts.certify_limit_s``, against
+    the dual bound HiGHS proves for that state in that time (started from the finer DP's
+    plan, asked for the guarantee's gap).
 
-    This covers every solve where the HiGHS comparison covers samples; it is a check, not a
-    proof: the finer grid is an approximation too (on the sampled horizons it is never
-    better than the best J found). Solves more than the guarantee above it are listed."""
+    The finer grid covers every solve where the HiGHS comparison covers samples, but it is
+    an approximation too, so that part is a check, not a proof; the HiGHS bound is a proof:
+    a solve is *certified* when its J is within the guarantee of the bound. Solves above
+    the guarantee against the finer DP, and solves not certified, are listed by step."""
     model = controller_model(spec.cfg)
     ts = run["ts"]
     used = (ts["source"].astype(str) == "mpc").to_numpy()
     steps = [k for k in range(0, len(ts), opts.check_every) if used[k]]
-    gaps, worst, t_fine = [], [], []
-    for i, k in enumerate(steps):
-        row = ts.iloc[k]
-        inp = HorizonInputs(
-            t_fr0_c=float(row["measured_t_fr_c"]), e_bat0_wh=float(row["measured_e_bat_wh"]),
-            pv_wh=exo.pv_wh[k:k + model.n], t_house_c=exo.t_house_c[k:k + model.n],
-            secondary_wh=exo.secondary_wh[k:k + model.n])
-        fine, elapsed = timed(lambda inp=inp: solve_dp(model, inp, FINE_GRID))
-        t_fine.append(elapsed)
-        gap = gap_vs(float(row["objective"]), fine.objective if fine.status == "optimal"
-                     else None)
-        if gap is not None:
-            gaps.append(gap)
-            worst.append({"step": k, "gap_vs_fine": gap, "objective": float(row["objective"]),
-                          "fine_objective": fine.objective})
-        if progress is not None:
-            progress(i + 1, len(steps))
-    g = np.array(gaps)
-    worst.sort(key=lambda w: -w["gap_vs_fine"])
-    above = [w for w in worst if w["gap_vs_fine"] > GUARANTEE_REL_GAP]
-    return {
+    shipped_j = {k: float(ts["objective"].iloc[k]) for k in steps}
+    inputs = [HorizonInputs(
+        t_fr0_c=float(ts["measured_t_fr_c"].iloc[k]),
+        e_bat0_wh=float(ts["measured_e_bat_wh"].iloc[k]),
+        pv_wh=exo.pv_wh[k:k + model.n], t_house_c=exo.t_house_c[k:k + model.n],
+        secondary_wh=exo.secondary_wh[k:k + model.n]) for k in steps]
+    checks: dict[int, _Check] = {}
+    if opts.check_jobs > 1:
+        ctx = multiprocessing.get_context("spawn")  # no fork under rich's refresh thread
+        with ProcessPoolExecutor(opts.check_jobs, mp_context=ctx) as pool:
+            futures = {pool.submit(_check_one, model, inp, opts.certify_limit_s): k
+                       for k, inp in zip(steps, inputs, strict=True)}
+            for i, fut in enumerate(as_completed(futures)):
+                checks[futures[fut]] = fut.result()
+                if progress is not None:
+                    progress(i + 1, len(steps))
+    else:
+        for i, (k, inp) in enumerate(zip(steps, inputs, strict=True)):
+            checks[k] = _check_one(model, inp, opts.certify_limit_s)
+            if progress is not None:
+                progress(i + 1, len(steps))
+    return _every_solve_summary(name, opts, int(used.sum()), steps, shipped_j, checks)
+
+
+def _every_solve_summary(name: str, opts: BenchOptions, n_solves: int, steps: list[int],
+                         shipped_j: dict[int, float], checks: dict[int, _Check]
+                         ) -> dict[str, Any]:
+    rows = []
+    for k in steps:
+        c = checks[k]
+        rows.append({"step": k, "objective": shipped_j[k], "fine_objective": c.fine_objective,
+                     "gap_vs_fine": gap_vs(shipped_j[k], c.fine_objective),
+                     "bound": c.bound, "gap_vs_bound": gap_vs(shipped_j[k], c.bound),
+                     "highs_status": c.highs_status})
+    g = np.array([r["gap_vs_fine"] for r in rows if r["gap_vs_fine"] is not None])
+    worst = sorted((r for r in rows if r["gap_vs_fine"] is not None),
+                   key=lambda r: -r["gap_vs_fine"])
+    out: dict[str, Any] = {
         "case": name,
         "check_every": opts.check_every,
         "reference": grid_label(FINE_GRID),
-        "n_solves": int(used.sum()),
+        "n_solves": n_solves,
         "n_checked": len(steps),
         "n_compared": int(g.size),
         "gap_median": percentile(g, 50),
         "gap_p95": percentile(g, 95),
         "gap_max": float(g.max()) if g.size else None,
         "n_better_than_fine": int((g < -1e-9).sum()),
-        "n_above_guarantee": len(above),
-        "above_guarantee": above,
+        "n_above_guarantee": int((g > GUARANTEE_REL_GAP).sum()),
+        "above_guarantee": [r for r in worst if r["gap_vs_fine"] > GUARANTEE_REL_GAP],
         "worst": worst[:10],
-        "fine_time_median_s": percentile(np.array(t_fine), 50),
+        "fine_time_median_s": percentile(np.array([checks[k].fine_time_s for k in steps]), 50),
+        "certify_limit_s": opts.certify_limit_s,
     }
+    if opts.certify_limit_s is not None:
+        gb = np.array([r["gap_vs_bound"] for r in rows if r["gap_vs_bound"] is not None])
+        uncertified = sorted((r for r in rows if r["gap_vs_bound"] is None
+                              or r["gap_vs_bound"] > GUARANTEE_REL_GAP),
+                             key=lambda r: -(r["gap_vs_bound"] or np.inf))
+        out.update({
+            "n_certified": len(rows) - len(uncertified),
+            "certified_gap_median": percentile(gb, 50),
+            "certified_gap_max": float(gb.max()) if gb.size else None,
+            "not_certified": uncertified,
+            "highs_time_median_s": percentile(np.array(
+                [checks[k].highs_time_s for k in steps]), 50),
+        })
+    return out
