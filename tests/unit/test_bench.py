@@ -183,9 +183,12 @@ def test_every_solve_summary_certifies_against_the_bound() -> None:
     opts = BenchOptions(certify_limit_s=5.0)
     shipped = {0: -1000.0, 1: -1000.0, 2: -990.0, 3: -500.0}
     checks = {
-        0: _Check(-1000.0, 0.1, bound=-1005.0, highs_status="optimal", highs_time_s=1.0),
-        1: _Check(-1002.0, 0.1, bound=-1020.0, highs_status="time_limit", highs_time_s=5.0),
-        2: _Check(-1000.0, 0.1, bound=-1001.0, highs_status="optimal", highs_time_s=2.0),
+        0: _Check(-1000.0, 0.1, bound=-1005.0, highs_status="optimal", highs_time_s=1.0,
+                  highs_objective=-1000.0),
+        1: _Check(-1002.0, 0.1, bound=-1020.0, highs_status="time_limit", highs_time_s=5.0,
+                  highs_objective=-1002.0),
+        2: _Check(-1000.0, 0.1, bound=-1001.0, highs_status="optimal", highs_time_s=2.0,
+                  highs_objective=-1000.0),
         3: _Check(-500.0, 0.1, bound=None, highs_status="error", highs_time_s=0.1),
     }
     out = _every_solve_summary("mpc", opts, 4, [0, 1, 2, 3], shipped, checks)
@@ -196,3 +199,6 @@ def test_every_solve_summary_certifies_against_the_bound() -> None:
     assert [r["step"] for r in out["not_certified"]] == [3, 1, 2]  # no bound counts as worst
     assert out["certified_gap_max"] == pytest.approx(20.0 / 1020.0)
     assert out["highs_time_median_s"] == pytest.approx(1.5)
+    # HiGHS found better plans than the shipped J on steps 1 and 2 (2 and 10 units)
+    assert out["n_highs_better"] == 2
+    assert out["gap_vs_highs_max"] == pytest.approx(0.01)

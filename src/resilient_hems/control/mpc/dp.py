@@ -112,7 +112,12 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
-from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
+from resilient_hems.control.mpc.refine import (
+    DEFAULT_REFINE,
+    RefineGrid,
+    lerp,
+    refine_secondary,
+)
 
 _BIG = 1e30  # value of an infeasible successor (finite, so the arithmetic stays clean)
 _TOL_E = 1e-9  # the tolerances of simulate_model's feasibility test
@@ -672,6 +677,6 @@ def _interp(v: np.ndarray, t_pos: tuple[int, float], x: float) -> float:
     i, wt = t_pos
     j = min(max(math.floor(x), 0), last - 1)
     we = min(max(x - j, 0.0), 1.0)
-    row0 = float(v[i, j]) + we * (float(v[i, j + 1]) - float(v[i, j]))
-    row1 = float(v[i + 1, j]) + we * (float(v[i + 1, j + 1]) - float(v[i + 1, j]))
-    return row0 + wt * (row1 - row0)
+    row0 = lerp(float(v[i, j]), float(v[i, j + 1]), we)
+    row1 = lerp(float(v[i + 1, j]), float(v[i + 1, j + 1]), we)
+    return lerp(row0, row1, wt)

@@ -176,4 +176,9 @@ def _interp(v: np.ndarray, x: float) -> float:
         return _BIG
     j = min(max(math.floor(x), 0), last - 1)
     f = min(max(x - j, 0.0), 1.0)
-    return float(v[j] + f * (v[j + 1] - v[j]))
+    return lerp(float(v[j]), float(v[j + 1]), f)
+
+
+def lerp(a: float, b: float, f: float) -> float:
+    """a + f (b - a), exact at f = 1: with a = _BIG the difference would cancel to 0."""
+    return b if f == 1.0 else a + f * (b - a)

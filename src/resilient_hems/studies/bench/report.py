@@ -152,6 +152,8 @@ def every_solve_rows(result: dict[str, Any]) -> list[list[str]]:
             ["J gap vs HiGHS bound p50/max",
              _slash(fmt_gap(e["certified_gap_median"]), fmt_gap(e["certified_gap_max"]))],
             ["not proven (worst)", open_],
+            ["solves where HiGHS found a better plan / max J gap to it",
+             f"{e['n_highs_better']} / {fmt_gap(e['gap_vs_highs_max'])}"],
             ["HiGHS ms p50", _ms(e["highs_time_median_s"])],
         ]
     return rows

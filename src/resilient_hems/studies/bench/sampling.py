@@ -236,6 +236,7 @@ class _Check:
     bound: float | None = None
     highs_status: str | None = None
     highs_time_s: float | None = None
+    highs_objective: float | None = None  # its incumbent, replayed through the model
 
 
 _WORKER_MILP: dict[tuple[ControllerModel, float], MILPSolver] = {}
@@ -257,8 +258,9 @@ def _check_one(model: ControllerModel, inp: HorizonInputs, certify_limit_s: floa
     plan, t_highs = timed(lambda: _WORKER_MILP[key].solve(
         inp, start=fine if fine.status == "optimal" else None))
     bound = plan.info.get("dual_bound")
+    incumbent = plan_record(model, inp, plan, t_highs)
     return _Check(fine_j, elapsed, float(bound) if bound is not None else None, plan.status,
-                  t_highs)
+                  t_highs, incumbent.objective if incumbent.feasible else None)
 
 
 def every_solve_check(name: str, spec: CaseSpec, run: dict[str, Any], exo: Exogenous,
@@ -310,7 +312,8 @@ def _every_solve_summary(name: str, opts: BenchOptions, n_solves: int, steps: li
         rows.append({"step": k, "objective": shipped_j[k], "fine_objective": c.fine_objective,
                      "gap_vs_fine": gap_vs(shipped_j[k], c.fine_objective),
                      "bound": c.bound, "gap_vs_bound": gap_vs(shipped_j[k], c.bound),
-                     "highs_status": c.highs_status})
+                     "highs_status": c.highs_status, "highs_objective": c.highs_objective,
+                     "gap_vs_highs": gap_vs(shipped_j[k], c.highs_objective)})
     g = np.array([r["gap_vs_fine"] for r in rows if r["gap_vs_fine"] is not None])
     worst = sorted((r for r in rows if r["gap_vs_fine"] is not None),
                    key=lambda r: -r["gap_vs_fine"])
@@ -336,8 +339,11 @@ def _every_solve_summary(name: str, opts: BenchOptions, n_solves: int, steps: li
         uncertified = sorted((r for r in rows if r["gap_vs_bound"] is None
                               or r["gap_vs_bound"] > GUARANTEE_REL_GAP),
                              key=lambda r: -(r["gap_vs_bound"] or np.inf))
+        gh = np.array([r["gap_vs_highs"] for r in rows if r["gap_vs_highs"] is not None])
         out.update({
             "n_certified": len(rows) - len(uncertified),
+            "n_highs_better": int((gh > 1e-6).sum()),
+            "gap_vs_highs_max": float(gh.max()) if gh.size else None,
             "certified_gap_median": percentile(gb, 50),
             "certified_gap_max": float(gb.max()) if gb.size else None,
             "not_certified": uncertified,
