@@ -69,18 +69,20 @@ def _random_inputs(rng: np.random.Generator, n: int, regime: str) -> HorizonInpu
     )
 
 
-def _brute_force(model: ControllerModel, inputs: HorizonInputs) -> float:
-    """Best feasible J over every (u_fr, u_s, fast) sequence, scored by simulate_model."""
+def _brute_force(model: ControllerModel, inputs: HorizonInputs,
+                 u_fr: np.ndarray | None = None) -> float:
+    """Best feasible J over every (u_fr, u_s, fast) sequence, scored by simulate_model;
+    with ``u_fr`` given, over every (u_s, fast) sequence with that compressor schedule."""
     normal = min(1.0, model.gamma_max) * model.charge_unit_wh
     options = []
     for k in range(model.n):
         opts = []
-        for u_fr in (0, 1):
+        for fr in (0, 1) if u_fr is None else (int(u_fr[k]),):
             for u_s in (0, 1) if inputs.secondary_wh[k] > 0 else (0,):
-                opts.append((u_fr, u_s, False))
-                load = u_fr * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
+                opts.append((fr, u_s, False))
+                load = fr * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
                 if inputs.pv_wh[k] - load / model.eta_inverter > normal:
-                    opts.append((u_fr, u_s, True))
+                    opts.append((fr, u_s, True))
         options.append(opts)
     best = np.inf
     for seq in itertools.product(*options):
@@ -434,28 +436,6 @@ def test_a_binding_tube_is_recentred_and_widened():
 # --- refinement of the secondary schedule with the compressor schedule fixed (refine.py) ---
 
 
-def _brute_force_fixed_compressor(model: ControllerModel, inputs: HorizonInputs,
-                                  u_fr: np.ndarray) -> float:
-    """Best feasible J over every (u_s, fast) sequence with the compressor schedule u_fr."""
-    normal = min(1.0, model.gamma_max) * model.charge_unit_wh
-    options = []
-    for k in range(model.n):
-        opts = []
-        for u_s in (0, 1) if inputs.secondary_wh[k] > 0 else (0,):
-            opts.append((u_s, False))
-            load = u_fr[k] * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
-            if inputs.pv_wh[k] - load / model.eta_inverter > normal:
-                opts.append((u_s, True))
-        options.append(opts)
-    best = np.inf
-    for seq in itertools.product(*options):
-        a = np.array(seq, dtype=float)
-        gamma, t, e, ok = simulate_model(model, inputs, u_fr, a[:, 0], a[:, 1] > 0)
-        if ok.all():
-            best = min(best, objective(model, a[:, 0], gamma, t, e))
-    return best
-
-
 def _replayed(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray,
               u_s: np.ndarray) -> Plan:
     gamma, t, e, ok = simulate_model(model, inputs, u_fr, u_s)
@@ -500,7 +480,7 @@ def test_refinement_matches_enumeration_with_the_compressor_fixed(seed, regime):
     which the shipped DP's start never is by much."""
     model, inputs = _case(200 + seed, 7, regime, "loss_aware", "priority")
     u_fr = solve_dp(model, inputs, DPGrid(refine=None)).u_fr
-    best = _brute_force_fixed_compressor(model, inputs, u_fr)
+    best = _brute_force(model, inputs, u_fr)
     start = _replayed(model, inputs, u_fr, np.zeros(model.n))
     whole = RefineGrid(half_width_wh=model.e_hi_wh - model.e_lo_wh)
     plan = refine_plan(model, inputs, start, whole) or start

@@ -105,6 +105,7 @@ from typing import Literal
 
 import numpy as np
 
+from resilient_hems.control.mpc.dpcore import TOL_E, Action, lerp, shift, successor
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
@@ -112,16 +113,10 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
-from resilient_hems.control.mpc.refine import (
-    DEFAULT_REFINE,
-    RefineGrid,
-    lerp,
-    refine_secondary,
-)
+from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
 
 _BIG = 1e30  # value of an infeasible successor (finite, so the arithmetic stays clean)
-_TOL_E = 1e-9  # the tolerances of simulate_model's feasibility test
-_TOL_T = 1e-9
+_TOL_T = 1e-9  # the tolerances of simulate_model's feasibility test (TOL_E: dpcore)
 _TOL_G = 1e-12
 _SNAP = 1e-6  # E shifts this close to a whole number of cells are taken as whole
 
@@ -208,20 +203,13 @@ def _check(model: ControllerModel, inputs: HorizonInputs) -> None:
             raise ValueError(f"inputs.{name} has fewer than N = {model.n} entries")
 
 
-# An action: (u_fr, u_s, fast, net, cap, delta, cost)
-#   net   PV minus load at the battery bus [Wh]; cap: charge cap of the mode [Wh]
-#   delta battery change [Wh] before clipping at e_hi
-#   cost  gamma, fast and secondary terms when not clipped
-_Action = tuple[int, int, bool, float, float, float, float]
-
-
-def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[_Action]]:
+def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[Action]]:
     """The distinct actions of every stage that pass the step limits on Gamma."""
     w, n, unit = model.weights, model.n, model.charge_unit_wh
     normal = min(1.0, model.gamma_max) * unit
     fast_cap = model.gamma_max * unit
     eta_c, eta_d, eta_inv = model.eta_charge, model.eta_discharge, model.eta_inverter
-    g_min, dis_max = model.gamma_min - _TOL_G, model.discharge_max_wh + _TOL_E
+    g_min, dis_max = model.gamma_min - _TOL_G, model.discharge_max_wh + TOL_E
     pv_all = np.asarray(inputs.pv_wh, dtype=float)[:n].tolist()
     sec_all = np.asarray(inputs.secondary_wh, dtype=float)[:n].tolist()
     out = []
@@ -263,7 +251,7 @@ class _Stages:
     first_ok: np.ndarray  # (n, 2): first row whose successor stays above t_lo
     slack: np.ndarray  # (n, nt): slack cost of landing on each row from stage k
     rows: np.ndarray  # (n + 1, 2): reachable rows per stage
-    acts: list[list[_Action]]
+    acts: list[list[Action]]
     has_u: list[list[bool]]
     offsets: list[float]  # O_k of the module docstring
 
@@ -280,7 +268,7 @@ class _EWindows:
 
 
 def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
-            acts: list[list[_Action]]) -> _Stages:
+            acts: list[list[Action]]) -> _Stages:
     n, w = model.n, model.weights
     a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
     t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
@@ -384,15 +372,9 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
             for a in st.acts[k]:
                 if a[0] != u:
                     continue
-                s = a[5] / he
-                if abs(s - round(s)) < _SNAP:
-                    s = float(round(s))
+                sh = shift(a[5], he, dm, wk, wn, _SNAP)
+                mm, f, j0, j1 = sh.whole, sh.frac, sh.first, sh.stop
                 c = a[6]  # the stage's offset O_k is subtracted once, below
-                m = math.floor(s)
-                f = s - m
-                mm = m + dm
-                j0 = max(0, -mm)
-                j1 = min(wk, wn - mm - (1 if f > 0.0 else 0))
                 if j1 > j0:
                     dst = bsub[:, j0:j1]
                     src = g[:, j0 + mm:j1 + mm]
@@ -408,8 +390,8 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
                         np.minimum(dst, tmp, out=dst)
                     else:
                         np.minimum(dst, src, out=dst)
-                if s > 0.0 and clip_reaches:  # cells whose charge is clipped at e_hi
-                    clips.append((max(0, math.ceil(m_e - s - 1e-12)), -reward * a[1]))
+                if sh.cells > 0.0 and clip_reaches:  # cells whose charge is clipped at e_hi
+                    clips.append((max(0, math.ceil(m_e - sh.cells - 1e-12)), -reward * a[1]))
             if clips:
                 # clipped cells land on e_hi with Gamma = (e_hi - E) / (eta_c E_c)
                 j_min = max(min(jc for jc, _ in clips), int(lo[k]))
@@ -432,7 +414,6 @@ def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
     """Decisions from the measured state: at each step the action minimising stage cost +
     interpolated S_{k+1} at the exact successor."""
     model, inputs, n = st.model, st.inputs, st.model.n
-    w = model.weights
     a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
     e_lo, e_hi, t_lo = model.e_lo_wh, model.e_hi_wh, model.t_lo_c
     eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
@@ -451,23 +432,12 @@ def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
         r0n, r1n = st.rows[k + 1]
         t_next = (a_f * t_cur + d_f * th_l[k], a_f * t_cur + b_on + d_f * th_l[k])
         t_pos = [_locate_t(tgl, tn, r0n, r1n) for tn in t_next]
-        head = max(e_hi - e_cur, 0.0) / eta_c
         best_key = None
         choice = None
         for a in st.acts[k]:
-            u, _, _, net, cap, _, cost = a
-            if net >= 0:
-                charge = min(net, cap, head)
-                gamma = charge / unit
-                en = e_cur + eta_c * charge
-                viol = 0.0
-                if charge < min(net, cap):  # clipped at e_hi: recompute the Gamma terms
-                    cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
-                            - w.secondary * (n - k) * a[1])
-            else:
-                en = e_cur + net / eta_d
-                viol = max(e_lo - _TOL_E - en, 0.0) / unit
-            viol += max(t_lo - _TOL_T - t_next[u], 0.0)
+            u = a[0]
+            en, cost, short = successor(model, a, e_cur, k)
+            viol = short / unit + max(t_lo - _TOL_T - t_next[u], 0.0)
             cost += _interp(sn, t_pos[u], (en - e_lo) / ew.step_wh - ew.lo[k + 1])
             key = (viol > 0.0, viol, cost)
             if best_key is None or key < best_key:
@@ -493,7 +463,6 @@ def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
 @dataclass
 class _Pass:
     plan: Plan
-    fast: np.ndarray
     value_estimate: float
     n_states: int
     n_rows: int
@@ -516,7 +485,7 @@ def _run_pass(st: _Stages, ew: _EWindows) -> _Pass:
         status="optimal" if feasible and bool(ok.all()) else "infeasible",
         gap=0.0,
     )
-    return _Pass(plan, fast, v0, sum(int(s.size) for s in stored), *stored[0].shape)
+    return _Pass(plan, v0, sum(int(s.size) for s in stored), *stored[0].shape)
 
 
 def _rank(p: _Pass) -> tuple[bool, float]:
@@ -585,7 +554,7 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
 
 def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
                 refine: RefineGrid = DEFAULT_REFINE,
-                acts: list[list[_Action]] | None = None) -> Plan | None:
+                acts: list[list[Action]] | None = None) -> Plan | None:
     """``plan`` with its secondary schedule and charge modes re-solved on ``refine``'s
     battery grid and its compressor schedule kept (see ``refine``); None if that is not
     strictly better in exact J or ``plan`` is not feasible."""
@@ -596,13 +565,12 @@ def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
         acts = _actions(model, inputs)
     windows = _tube_windows(model, refine.e_step_wh, refine.half_width_wh,
                             _battery_path(inputs, plan))
-    out = refine_secondary(model, inputs, plan, acts, windows.lo, windows.hi,
-                           windows.step_wh, windows.cells)
-    return None if out is None else out[0]
+    return refine_secondary(model, inputs, plan, acts, windows.lo, windows.hi,
+                            windows.step_wh, windows.cells)
 
 
 def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
-                acts: list[list[_Action]]) -> _Pass:
+                acts: list[list[Action]]) -> _Pass:
     assert grid.guide is not None
     g_t, g_e = grid.guide
     coarse = replace(grid, t_step_c=g_t, t_coarse_step_c=max(g_t, grid.t_coarse_step_c))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resilient_hems.control.mpc.dpcore import Action, lerp, shift, successor
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
@@ -37,7 +38,6 @@ from resilient_hems.control.mpc.problem import (
 
 _BIG = 1e30
 _SNAP = 1e-9  # shifts this close to a whole number of cells are taken as whole
-_TOL_E = 1e-9  # simulate_model's tolerance on e_lo
 
 
 @dataclass(frozen=True)
@@ -56,16 +56,13 @@ class RefineGrid:
 
 DEFAULT_REFINE = RefineGrid()
 
-# (u_fr, u_s, fast, net, cap, delta, cost): the DP's action tuples (dp._Action)
-Action = tuple[int, int, bool, float, float, float, float]
-
 
 def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
                      actions: list[list[Action]], lo: np.ndarray, hi: np.ndarray,
-                     step_wh: float, cells: int) -> tuple[Plan, np.ndarray] | None:
+                     step_wh: float, cells: int) -> Plan | None:
     """The best plan with ``plan``'s compressor schedule on the given E windows (stage k
     holds global columns lo[k]..hi[k] of the grid e_lo + step_wh * c, c = 0..cells), or
-    None if it is not strictly better than ``plan`` in exact J. Returns (plan, fast)."""
+    None if it is not strictly better than ``plan`` in exact J."""
     n = model.n
     u_fr = np.asarray(plan.u_fr).round().astype(int)
     acts = [[a for a in actions[k] if a[0] == u_fr[k]] for k in range(n)]
@@ -81,9 +78,8 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
     value = objective(model, u_s, gamma, t_fr, e_bat)
     if not value < plan.objective - 1e-9 * max(1.0, abs(plan.objective)):
         return None
-    refined = Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
-                   t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status="optimal")
-    return refined, fast
+    return Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
+                t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status="optimal")
 
 
 def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
@@ -108,13 +104,8 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
         top_local = cells - lo[k + 1] if hi[k + 1] == cells else None
         for a in acts[k]:
             delta, cost = a[5], a[6]
-            s = delta / he
-            if abs(s - round(s)) < _SNAP:
-                s = float(round(s))
-            m = math.floor(s)
-            f = s - m
-            mm = m + dm
-            j0, j1 = max(0, -mm), min(wk, wn - mm - (1 if f > 0.0 else 0))
+            sh = shift(delta, he, dm, wk, wn, _SNAP)
+            mm, f, j0, j1 = sh.whole, sh.frac, sh.first, sh.stop
             if j1 > j0:
                 seg = tmp[:j1 - j0]
                 if f > 0.0:
@@ -124,8 +115,8 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
                     seg[:] = vn[j0 + mm:j1 + mm]
                 seg += cost - w.battery * delta  # -battery_w E' less the -battery_w E added below
                 np.minimum(best[j0:j1], seg, out=best[j0:j1])
-            if s > 0.0 and top_local is not None:  # charges clipped at e_hi land on e_hi
-                jc = max(math.ceil(cells - s - 1e-12), int(lo[k]))
+            if sh.cells > 0.0 and top_local is not None:  # clipped charges land on e_hi
+                jc = max(math.ceil(cells - sh.cells - 1e-12), int(lo[k]))
                 if jc <= hi[k]:
                     q = clip_base[jc:hi[k] + 1] + (vn[top_local] - w.secondary * (n - k) * a[1])
                     blk = best[jc - lo[k]:]
@@ -138,9 +129,7 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
 def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Action]],
              values: list[np.ndarray], lo: np.ndarray, he: float
              ) -> tuple[np.ndarray | None, np.ndarray]:
-    n, w = model.n, model.weights
-    unit, eta_c, eta_d = model.charge_unit_wh, model.eta_charge, model.eta_discharge
-    e_lo, e_hi = model.e_lo_wh, model.e_hi_wh
+    n, w, e_lo = model.n, model.weights, model.e_lo_wh
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     e_cur = float(inputs.e_bat0_wh)
@@ -148,18 +137,9 @@ def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Acti
         vn = values[k + 1]
         best, choice, e_next = _BIG, None, e_cur
         for a in acts[k]:
-            _, us, _, net, cap, _, cost = a
-            if net >= 0:
-                charge = min(net, cap, max(e_hi - e_cur, 0.0) / eta_c)
-                en = e_cur + eta_c * charge
-                if charge < min(net, cap):  # clipped at e_hi: the Gamma terms change
-                    gamma = charge / unit
-                    cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
-                            - w.secondary * (n - k) * us)
-            else:
-                en = e_cur + net / eta_d
-                if en < e_lo - _TOL_E:
-                    continue
+            en, cost, short = successor(model, a, e_cur, k)
+            if short > 0.0:
+                continue
             total = cost - w.battery * en + _interp(vn, (en - e_lo) / he - lo[k + 1])
             if total < best:
                 best, choice, e_next = total, a, en
@@ -177,8 +157,3 @@ def _interp(v: np.ndarray, x: float) -> float:
     j = min(max(math.floor(x), 0), last - 1)
     f = min(max(x - j, 0.0), 1.0)
     return lerp(float(v[j]), float(v[j + 1]), f)
-
-
-def lerp(a: float, b: float, f: float) -> float:
-    """a + f (b - a), exact at f = 1: with a = _BIG the difference would cancel to 0."""
-    return b if f == 1.0 else a + f * (b - a)

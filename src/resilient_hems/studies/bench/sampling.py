@@ -41,10 +41,11 @@ from resilient_hems.studies.bench.records import (
 
 
 def horizon_at(exo: Exogenous, ts: pd.DataFrame, k: int, n: int) -> HorizonInputs:
-    """The inputs of step k of a recorded closed loop (its measured state, perfect forecast)."""
+    """The inputs of step k of a recorded closed loop (its measured state, perfect forecast):
+    what its controller solved."""
     return HorizonInputs(
-        t_fr0_c=float(ts["t_fr_c"].iloc[k]),
-        e_bat0_wh=float(ts["e_bat_wh"].iloc[k]),
+        t_fr0_c=float(ts["measured_t_fr_c"].iloc[k]),
+        e_bat0_wh=float(ts["measured_e_bat_wh"].iloc[k]),
         pv_wh=exo.pv_wh[k:k + n],
         t_house_c=exo.t_house_c[k:k + n],
         secondary_wh=exo.secondary_wh[k:k + n],
@@ -280,11 +281,7 @@ def every_solve_check(name: str, spec: CaseSpec, run: dict[str, Any], exo: Exoge
     used = (ts["source"].astype(str) == "mpc").to_numpy()
     steps = [k for k in range(0, len(ts), opts.check_every) if used[k]]
     shipped_j = {k: float(ts["objective"].iloc[k]) for k in steps}
-    inputs = [HorizonInputs(
-        t_fr0_c=float(ts["measured_t_fr_c"].iloc[k]),
-        e_bat0_wh=float(ts["measured_e_bat_wh"].iloc[k]),
-        pv_wh=exo.pv_wh[k:k + model.n], t_house_c=exo.t_house_c[k:k + model.n],
-        secondary_wh=exo.secondary_wh[k:k + model.n]) for k in steps]
+    inputs = [horizon_at(exo, ts, k, model.n) for k in steps]
     checks: dict[int, _Check] = {}
     if opts.check_jobs > 1:
         ctx = multiprocessing.get_context("spawn")  # no fork under rich's refresh thread
