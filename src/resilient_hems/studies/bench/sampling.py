@@ -110,6 +110,26 @@ def _sample_entry(k: int, inp: HorizonInputs, rows: dict[str, SolveRecord]) -> d
             **{key: asdict(r) for key, r in rows.items()}}
 
 
+def _solve_steps(model: ControllerModel, exo: Exogenous, ts: pd.DataFrame, steps: list[int],
+                 shipped: Any, opts: BenchOptions, methods: Sequence[str],
+                 progress: Progress | None) -> tuple[dict[str, list[SolveRecord]],
+                                                     list[dict[str, Any]]]:
+    """:func:`solve_sample` on the given steps of a recorded loop: the records per method
+    and the JSON entry per sample."""
+    recs: dict[str, list[SolveRecord]] = {
+        m: [] for m in ("shipped", "dp_fine", "reference", *methods)}
+    samples = []
+    for i, k in enumerate(steps):
+        inp = horizon_at(exo, ts, k, model.n)
+        rows = solve_sample(model, inp, shipped, opts, methods)
+        for key, r in rows.items():
+            recs[key].append(r)
+        samples.append(_sample_entry(k, inp, rows))
+        if progress is not None:
+            progress(i + 1, len(steps))
+    return recs, samples
+
+
 def compare_on_sample(
     name: str, spec: CaseSpec, run: dict[str, Any], exo: Exogenous, opts: BenchOptions,
     methods: Sequence[str], progress: Progress | None = None,
@@ -121,17 +141,7 @@ def compare_on_sample(
     model = controller_model(cfg)
     shipped = mpc_of(make_controller(cfg, "mpc"))
     steps = list(range(0, len(ts), opts.sample_every))
-    samples = []
-    recs: dict[str, list[SolveRecord]] = {
-        m: [] for m in ("shipped", "dp_fine", "reference", *methods)}
-    for i, k in enumerate(steps):
-        inp = horizon_at(exo, ts, k, model.n)
-        rows = solve_sample(model, inp, shipped, opts, methods)
-        for key, r in rows.items():
-            recs[key].append(r)
-        samples.append(_sample_entry(k, inp, rows))
-        if progress is not None:
-            progress(i + 1, len(steps))
+    recs, samples = _solve_steps(model, exo, ts, steps, shipped, opts, methods, progress)
     shipped_obj = [r.objective for r in recs["shipped"]]
     stats = {key: record_stats(v, shipped_obj) for key, v in recs.items()}
     a_med = stats["shipped"]["time_median_s"]
@@ -177,14 +187,8 @@ def quality_check(
     solver = mpc_of(make_controller(cfg1, "mpc"))
     ts = shipped["ts"]
     steps = list(range(0, len(ts), opts.quality_every))
-    samples, shipped_recs = [], []
-    for i, k in enumerate(steps):
-        inp = horizon_at(exo, ts, k, model.n)
-        rows = solve_sample(model, inp, solver, opts)
-        shipped_recs.append(rows["shipped"])
-        samples.append(_sample_entry(k, inp, rows))
-        if progress is not None:
-            progress(i + 1, len(steps))
+    recs, samples = _solve_steps(model, exo, ts, steps, solver, opts, (), progress)
+    shipped_recs = recs["shipped"]
     g = np.array([r.gap_vs_best for r in shipped_recs if r.gap_vs_best is not None])
     gb = np.array([r.gap_vs_bound for r in shipped_recs if r.gap_vs_bound is not None])
     return {
