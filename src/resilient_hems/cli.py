@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -91,7 +92,6 @@ def print_table(summary: dict[str, Any]) -> None:
         if name == "paper":
             continue
         paper = PAPER_TABLE.get(name, {})
-        st = m["solve_time_s"]
         table.add_row(
             name,
             f"{m['fridge_violation_h_per_day']:.4f}",
@@ -100,7 +100,8 @@ def print_table(summary: dict[str, Any]) -> None:
             f"{m['secondary_not_served_pct']:.2f}",
             f"{paper['secondary_not_served_pct']:.2f}" if paper else "",
             str(m["fallback_steps"]),
-            f"{1e3 * st['median']:.1f} / {1e3 * st['p95']:.1f}" if st["max"] else "",
+            (f"{1e3 * m['solve_time_s_median']:.1f} / {1e3 * m['solve_time_s_p95']:.1f}"
+             if m["solve_time_s_max"] else ""),
         )
     out_console.print(table)
 
@@ -129,13 +130,19 @@ def reproduce(
 
 
 def parse_inject(text: str) -> dict[str, Any]:
-    """``"solver_failure_rate=0.1,seed=3"`` -> {"solver_failure_rate": "0.1", "seed": "3"}."""
+    """``"solver_failure_rate=0.1,seed=3"`` -> {"solver_failure_rate": 0.1, "seed": 3}: each
+    value is read as a TOML value, so it reaches validation with its type."""
     out: dict[str, Any] = {}
     for item in filter(None, (part.strip() for part in text.split(","))):
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip() or not value.strip():
+        key, sep, value = (p.strip() for p in item.partition("="))
+        if not sep or not key or not value:
             raise UserError(f"--inject: {item!r} is not of the form name=value")
-        out[key.strip()] = value.strip()
+        if key in out:
+            raise UserError(f"--inject: {key} is given twice")
+        try:
+            out[key] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise UserError(f"--inject: {key} = {value!r} is not a number") from None
     return out
 
 
@@ -152,7 +159,8 @@ def with_overrides(cfg: ScenarioConfig, inject: str, fill: bool, weather: Path |
 @app.command()
 def simulate(
     config: ConfigOpt = None,
-    controller: Annotated[str, typer.Option(help="mpc or baseline")] = "mpc",
+    controller: Annotated[str, typer.Option(
+        help="a controller variant: baseline, mpc, mpc_lossless, mpc_paper, mpc_hybrid")] = "mpc",
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/simulate"),
     inject: Annotated[
         str, typer.Option(help="faults, e.g. solver_failure_rate=0.1,sensor_dropout_rate=0.05 "
@@ -162,17 +170,17 @@ def simulate(
     weather: Annotated[Path | None, typer.Option(help="weather CSV / NSRDB file")] = None,
 ) -> None:
     """Run one scenario with one controller; write its time series and metrics."""
-    from resilient_hems.control.factory import CONTROLLERS
-    from resilient_hems.studies.reproduce import Variant, reproduce
+    from resilient_hems.control.factory import VARIANTS
+    from resilient_hems.studies.reproduce import reproduce
 
     with user_errors():
-        if controller not in CONTROLLERS:
+        if controller not in VARIANTS:
             raise UserError(
-                f"--controller {controller!r} is not known; choose one of {', '.join(CONTROLLERS)}"
+                f"--controller {controller!r} is not known; choose one of {', '.join(VARIANTS)}"
             )
         cfg = with_overrides(load_config(config), inject, fill, weather)
         with progress_bars() as bars:
-            summary = reproduce(cfg, out, (Variant(controller, controller, {}),), bars)
+            summary = reproduce(cfg, out, (controller,), bars)
         print_table(summary)
         out_console.print(f"wrote {out}/")
 

@@ -6,59 +6,148 @@ Every section is a frozen pydantic model whose defaults are the paper's values
 Resiliency"), with the unit in each field's name or description. The same objects are the
 parameter objects of the component models, so the plant and the controller read one truth.
 Unknown keys are rejected, so a misspelt field never silently falls back to a default.
+Every number has a finite range plausible for one home (shown by ``hems config show``):
+NaN and infinity, booleans and numeric strings are rejected, not coerced.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal, Self
+from typing import Any, Literal, Self, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic.fields import FieldInfo
+from pydantic_core import PydanticCustomError
+
+# In steps: days * 86400 / step_s is computed in floating point, so 0.7 d at 60 s comes out
+# as 1007.9999999999999 steps, and an exact modulo rejected it.
+_WHOLE_STEP_TOL = 1e-9
+
+
+def _num(default: Any, lo: float, hi: float, description: str, *, lo_open: bool = False,
+         hi_open: bool = False) -> Any:
+    """A number field with a finite range; the only way a section declares an int or float.
+
+    Strict, so true is not 1 and "144" is not 144 (an int is still a float); NaN and
+    infinity fail as "not a finite number" before the range is checked, since NaN fails
+    every comparison and would otherwise be reported against whichever bound came first.
+    """
+    bounds = {"gt" if lo_open else "ge": lo, "lt" if hi_open else "le": hi}
+    return Field(default, strict=True, allow_inf_nan=False, description=description, **bounds)
+
+
+def numeric_range(field: FieldInfo) -> tuple[float, bool, float, bool] | None:
+    """(lower, lower is open, upper, upper is open) of a number field, None if unbounded."""
+    lo: tuple[float, bool] | None = None
+    hi: tuple[float, bool] | None = None
+    for m in field.metadata:  # annotated_types Ge, Gt, Le, Lt or Interval: read by attribute
+        if getattr(m, "ge", None) is not None:
+            lo = (m.ge, False)
+        if getattr(m, "gt", None) is not None:
+            lo = (m.gt, True)
+        if getattr(m, "le", None) is not None:
+            hi = (m.le, False)
+        if getattr(m, "lt", None) is not None:
+            hi = (m.lt, True)
+    if lo is None or hi is None:
+        return None
+    return lo[0], lo[1], hi[0], hi[1]
+
+
+def _format_number(x: float) -> str:
+    """1e7 rather than 10000000 where shorter, but never rounded: 4294967295 stays whole."""
+    plain = str(int(x)) if float(x).is_integer() else repr(float(x))
+    if x == 0 or 1e-3 <= abs(x) < 1e4:
+        return plain
+    mantissa, exponent = f"{x:e}".split("e")
+    short = f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+    return short if len(short) < len(plain) and float(short) == x else plain
+
+
+def format_range(field: FieldInfo) -> str:
+    """``[100, 1e7]``, with ( or ) for an open end."""
+    bounds = numeric_range(field)
+    if bounds is None:
+        return ""
+    lo, lo_open, hi, hi_open = bounds
+    return (f"{'(' if lo_open else '['}{_format_number(lo)}, "
+            f"{_format_number(hi)}{')' if hi_open else ']'}")
+
+
+def _mentions_number(annotation: Any) -> bool:
+    """int or float, also inside ``float | None`` and the like (bool is not a number here)."""
+    return annotation in (int, float) or any(map(_mentions_number, get_args(annotation)))
 
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        # Refuse at import, not in review, a number field declared without _num.
+        super().__pydantic_init_subclass__(**kwargs)
+        for name, field in cls.model_fields.items():
+            if not _mentions_number(field.annotation):
+                continue
+            bounds = numeric_range(field)
+            strict = any(getattr(m, "strict", None) is True for m in field.metadata)
+            finite = any(getattr(m, "allow_inf_nan", None) is False for m in field.metadata)
+            if bounds is None or not all(map(math.isfinite, bounds[::2])) or not (
+                strict and finite
+            ):
+                raise TypeError(
+                    f"{cls.__name__}.{name}: declare number fields with _num(...) "
+                    "(finite bounds, strict, no NaN or infinity)"
+                )
+
+
+def _related(field: str, value: Any, rule: str) -> PydanticCustomError:
+    """An error of a rule between fields, reported against ``field`` (see _format_errors)."""
+    context = {"field": field, "value": value, "rule": rule}
+    return PydanticCustomError("related_fields", "{field} ({value}) {rule}", context)
+
 
 class SiteConfig(_Section):
     """Where the house is; used for solar position (house model, tilted PV)."""
 
-    latitude_deg: float = Field(29.65, ge=-90, le=90, description="latitude [deg N]")
-    longitude_deg: float = Field(-82.32, ge=-180, le=180, description="longitude [deg E]")
-    altitude_m: float = Field(54.0, ge=-500, le=9000, description="altitude [m]")
+    latitude_deg: float = _num(29.65, -90, 90, "latitude [deg N]")
+    longitude_deg: float = _num(-82.32, -180, 180, "longitude [deg E]")
+    altitude_m: float = _num(54.0, -500, 9000, "altitude [m]")
 
 
 class WeatherConfig(_Section):
     """Weather input. ``path = ""`` selects the bundled Irma week (NSRDB, Gainesville 2017)."""
 
-    path: str = Field("", description="CSV or NSRDB PSM file; empty = bundled Irma week")
+    # 4096 = PATH_MAX on Linux: a longer path cannot be opened, and fails as OSError deep
+    # in the weather reader instead of here.
+    path: str = Field(
+        "", strict=True, max_length=4096,
+        description="CSV or NSRDB PSM file; empty = bundled Irma week",
+    )
     fill_gaps: bool = Field(
-        False, description="repair gaps by time interpolation instead of failing"
+        False, strict=True, description="repair gaps by time interpolation instead of failing"
     )
 
 
 class PVConfig(_Section):
     """PV array, paper eq. (1)-(2). Defaults: 3 x Canadian Solar CS6K-285."""
 
-    n_panels: int = Field(3, ge=0, le=1000, description="number of panels in parallel [-]")
-    rated_power_w: float = Field(285.0, gt=0, le=1000, description="rated power per panel [W]")
-    gamma_pct_per_c: float = Field(
-        -0.39, ge=-2, le=0, description="temperature coefficient of power [%/degC]"
-    )
-    g_std_w_m2: float = Field(1000.0, gt=0, description="irradiance at STC [W/m2]")
-    t_std_c: float = Field(25.0, ge=-50, le=100, description="cell temperature at STC [degC]")
-    u0_w_m2k: float = Field(25.0, gt=0, description="Faiman constant heat loss [W/(m2 K)]")
-    u1_w_m3sk: float = Field(
-        6.84, ge=0, description="Faiman wind heat loss [W/(m2 K) per m/s]"
-    )
+    n_panels: int = _num(3, 0, 200, "number of panels in parallel [-]")
+    rated_power_w: float = _num(285.0, 1, 1000, "rated power per panel [W]")
+    gamma_pct_per_c: float = _num(-0.39, -2, 0, "temperature coefficient of power [%/degC]")
+    g_std_w_m2: float = _num(1000.0, 100, 1500, "irradiance at STC [W/m2]")
+    t_std_c: float = _num(25.0, -50, 100, "cell temperature at STC [degC]")
+    u0_w_m2k: float = _num(25.0, 1, 100, "Faiman constant heat loss [W/(m2 K)]")
+    u1_w_m3sk: float = _num(6.84, 0, 50, "Faiman wind heat loss [W/(m2 K) per m/s]")
     plane: Literal["horizontal", "tilted"] = Field(
         "horizontal", description="G = GHI (paper) or plane-of-array irradiance via pvlib"
     )
-    tilt_deg: float = Field(29.65, ge=0, le=90, description="tilt when plane = tilted [deg]")
-    azimuth_deg: float = Field(180.0, ge=0, lt=360, description="azimuth, 180 = south [deg]")
+    tilt_deg: float = _num(29.65, 0, 90, "tilt when plane = tilted [deg]")
+    azimuth_deg: float = _num(180.0, 0, 360, "azimuth, 180 = south [deg]", hi_open=True)
 
 
 class RateBasis(StrEnum):
@@ -68,40 +157,46 @@ class RateBasis(StrEnum):
     ENERGY_PER_STEP_WH = "energy_per_step_wh"  # already an energy per 10-min step
 
 
+# 1 MWh, ten times a large home (a 100 kWh EV pack as storage): examples/unlimited_battery.toml
+# uses it as a battery that never runs out. The MPC's DP copes (about 0.4 GB and 22 s per
+# simulated day, against 0.2 GB and 8 s at 100 kWh); at 1e7 Wh a day takes over 3 minutes and
+# at 1e8 Wh its grid passes 4 GB.
+_MAX_BATTERY_WH = 1e6
+# A 200 A service at 240 V: no home charges or discharges faster.
+_MAX_BATTERY_RATE = 5e4
+
+
 class BatteryConfig(_Section):
     """Battery bucket, paper eq. (2). Defaults: 2 x Trojan SPRE 12 225 in series (24 V)."""
 
-    capacity_wh: float = Field(5400.0, gt=0, description="upper energy limit E_hi [Wh]")
-    min_energy_wh: float = Field(1080.0, ge=0, description="lower energy limit E_lo [Wh]")
-    charge_limit: float = Field(
-        810.0, gt=0, description="normal charge limit E_c (W, or Wh/step, see rate_basis)"
+    capacity_wh: float = _num(5400.0, 100, _MAX_BATTERY_WH, "upper energy limit E_hi [Wh]")
+    min_energy_wh: float = _num(1080.0, 0, _MAX_BATTERY_WH, "lower energy limit E_lo [Wh]")
+    charge_limit: float = _num(
+        810.0, 1, _MAX_BATTERY_RATE, "normal charge limit E_c (W, or Wh/step, see rate_basis)"
     )
-    discharge_limit: float = Field(
-        844.5, gt=0, description="discharge limit E_dc (W, or Wh/step, see rate_basis)"
+    discharge_limit: float = _num(
+        844.5, 1, _MAX_BATTERY_RATE, "discharge limit E_dc (W, or Wh/step, see rate_basis)"
     )
     rate_basis: RateBasis = Field(
         RateBasis.POWER_W,
         description="power_w: limits are W (810 W = 33.75 A at 24 V); energy_per_step_wh",
     )
-    eta_charge: float = Field(0.9, gt=0, le=1, description="charge efficiency [-]")
-    eta_discharge: float = Field(0.9, gt=0, le=1, description="discharge efficiency [-]")
-    fast_charge_factor: float = Field(
-        2.0, ge=1, le=10, description="fast charge = factor x normal limit [-]"
-    )
-    initial_energy_wh: float = Field(5400.0, ge=0, description="E_bat(0) [Wh]")
-    voltage_v: float = Field(24.0, gt=0, description="system DC voltage [V]")
+    eta_charge: float = _num(0.9, 0.5, 1, "charge efficiency [-]")
+    eta_discharge: float = _num(0.9, 0.5, 1, "discharge efficiency [-]")
+    fast_charge_factor: float = _num(2.0, 1, 10, "fast charge = factor x normal limit [-]")
+    initial_energy_wh: float = _num(5400.0, 0, _MAX_BATTERY_WH, "E_bat(0) [Wh]")
+    voltage_v: float = _num(24.0, 6, 1000, "system DC voltage [V]")
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> Self:
         if self.min_energy_wh >= self.capacity_wh:
-            raise ValueError(
-                f"min_energy_wh ({self.min_energy_wh}) must be below capacity_wh "
-                f"({self.capacity_wh})"
-            )
+            raise _related("min_energy_wh", self.min_energy_wh,
+                           f"must be below capacity_wh ({self.capacity_wh})")
         if not self.min_energy_wh <= self.initial_energy_wh <= self.capacity_wh:
-            raise ValueError(
-                f"initial_energy_wh ({self.initial_energy_wh}) must lie in "
-                f"[min_energy_wh, capacity_wh] = [{self.min_energy_wh}, {self.capacity_wh}]"
+            raise _related(
+                "initial_energy_wh", self.initial_energy_wh,
+                f"must lie between min_energy_wh ({self.min_energy_wh}) and capacity_wh "
+                f"({self.capacity_wh})",
             )
         return self
 
@@ -121,77 +216,80 @@ def _per_step(limit: float, basis: RateBasis, dt_s: float) -> float:
 class InverterConfig(_Section):
     """DC/AC inverter between the battery bus and the house loads."""
 
-    efficiency: float = Field(0.9, gt=0, le=1, description="inverter efficiency eta_inv [-]")
+    efficiency: float = _num(0.9, 0.5, 1, "inverter efficiency eta_inv [-]")
 
 
 class FridgeConfig(_Section):
     """Refrigerator, paper section II-C (Costanzo et al. 2013 grey-box model)."""
 
-    rated_power_w: float = Field(250.0, gt=0, le=5000, description="compressor power [W]")
-    capacitance_j_per_c: float = Field(8937.4, gt=0, description="C_fr [J/degC]")
-    resistance_c_per_w: float = Field(1.4749, gt=0, description="R_fr [degC/W]")
-    cop: float = Field(0.2324, gt=0, le=10, description="coefficient of performance [-]")
-    t_low_c: float = Field(0.0, ge=-30, le=20, description="lower band limit [degC]")
-    t_high_c: float = Field(4.0, ge=-30, le=20, description="upper band limit [degC]")
-    initial_temp_c: float = Field(2.0, ge=-30, le=50, description="T_fr(0) [degC]")
+    rated_power_w: float = _num(250.0, 10, 2000, "compressor power [W]")
+    capacitance_j_per_c: float = _num(8937.4, 100, 1e7, "C_fr [J/degC]")
+    resistance_c_per_w: float = _num(1.4749, 0.01, 100, "R_fr [degC/W]")
+    cop: float = _num(0.2324, 0.01, 10, "coefficient of performance [-]")
+    t_low_c: float = _num(0.0, -30, 20, "lower band limit [degC]")
+    t_high_c: float = _num(4.0, -30, 20, "upper band limit [degC]")
+    initial_temp_c: float = _num(2.0, -30, 50, "T_fr(0) [degC]")
 
     @model_validator(mode="after")
     def _band_ordered(self) -> Self:
         if self.t_low_c >= self.t_high_c:
-            raise ValueError(
-                f"t_low_c ({self.t_low_c}) must be below t_high_c ({self.t_high_c})"
-            )
+            raise _related("t_low_c", self.t_low_c, f"must be below t_high_c ({self.t_high_c})")
         return self
+
+
+# A house's conductances run from about 1 W/degC (one superinsulated element) to 1e4 W/degC
+# (a leaky barn), and its capacitances from 1e4 J/degC (the air of a small room) to 1e9 J/degC
+# (250 t of masonry); within these the matrix exponential and the steady-state solve stay
+# well conditioned, while R = 1e-300 overflows them.
+_R_HOUSE = (1e-4, 1.0)
+_C_HOUSE = (1e4, 1e9)
 
 
 class HouseConfig(_Section):
     """Linear RC house of Cui et al. 2019 (four states), AC off. Units W, J, degC, m2."""
 
-    r_wall_c_per_w: float = Field(0.0134, gt=0, description="R_w [degC/W]")
-    r_attic_c_per_w: float = Field(0.0235, gt=0, description="R_attic [degC/W]")
-    r_roof_c_per_w: float = Field(0.00156, gt=0, description="R_roof [degC/W]")
-    r_internal_mass_c_per_w: float = Field(0.00171, gt=0, description="R_im [degC/W]")
-    r_window_c_per_w: float = Field(0.021, gt=0, description="R_win [degC/W]")
-    c_wall_j_per_c: float = Field(10383364.0, gt=0, description="C_w [J/degC]")
-    c_air_j_per_c: float = Field(8665588.0, gt=0, description="C_in [J/degC]")
-    c_attic_j_per_c: float = Field(704168.0, gt=0, description="C_attic [J/degC]")
-    c_internal_mass_j_per_c: float = Field(23396403.0, gt=0, description="C_im [J/degC]")
-    n_people: int = Field(4, ge=0, le=100, description="occupants [-]")
-    gain_per_person_w: float = Field(100.0, ge=0, description="sensible gain per person [W]")
-    appliance_gain_w: float = Field(225.0, ge=0, description="appliance gain [W]")
-    c1_internal: float = Field(0.691, ge=0, le=1, description="internal gain factor C1 [-]")
-    c2_ac: float = Field(0.784, ge=0, le=1, description="AC gain factor C2 [-]")
-    c3_solar: float = Field(0.1, ge=0, le=1, description="solar gain factor C3 [-]")
-    window_area_m2: float = Field(10.0, ge=0, description="area of each of 4 windows [m2]")
-    shgc: float = Field(0.8, ge=0, le=1, description="solar heat gain coefficient [-]")
-    wall_area_m2: float = Field(33.0, ge=0, description="area of each of 4 walls [m2]")
-    roof_area_m2: float = Field(100.0, ge=0, description="flat roof area [m2]")
-    absorptance: float = Field(0.9, ge=0, le=1, description="solar absorptance alpha [-]")
-    infiltration_w_per_c: float = Field(
-        0.0, ge=0, description="infiltration conductance (not given by the paper) [W/degC]"
+    r_wall_c_per_w: float = _num(0.0134, *_R_HOUSE, "R_w [degC/W]")
+    r_attic_c_per_w: float = _num(0.0235, *_R_HOUSE, "R_attic [degC/W]")
+    r_roof_c_per_w: float = _num(0.00156, *_R_HOUSE, "R_roof [degC/W]")
+    r_internal_mass_c_per_w: float = _num(0.00171, *_R_HOUSE, "R_im [degC/W]")
+    r_window_c_per_w: float = _num(0.021, *_R_HOUSE, "R_win [degC/W]")
+    c_wall_j_per_c: float = _num(10383364.0, *_C_HOUSE, "C_w [J/degC]")
+    c_air_j_per_c: float = _num(8665588.0, *_C_HOUSE, "C_in [J/degC]")
+    c_attic_j_per_c: float = _num(704168.0, *_C_HOUSE, "C_attic [J/degC]")
+    c_internal_mass_j_per_c: float = _num(23396403.0, *_C_HOUSE, "C_im [J/degC]")
+    n_people: int = _num(4, 0, 50, "occupants [-]")
+    gain_per_person_w: float = _num(100.0, 0, 500, "sensible gain per person [W]")
+    appliance_gain_w: float = _num(225.0, 0, 1e4, "appliance gain [W]")
+    c1_internal: float = _num(0.691, 0, 1, "internal gain factor C1 [-]")
+    c2_ac: float = _num(0.784, 0, 1, "AC gain factor C2 [-]")
+    c3_solar: float = _num(0.1, 0, 1, "solar gain factor C3 [-]")
+    window_area_m2: float = _num(10.0, 0, 100, "area of each of 4 windows [m2]")
+    shgc: float = _num(0.8, 0, 1, "solar heat gain coefficient [-]")
+    wall_area_m2: float = _num(33.0, 0, 1000, "area of each of 4 walls [m2]")
+    roof_area_m2: float = _num(100.0, 0, 2000, "flat roof area [m2]")
+    absorptance: float = _num(0.9, 0, 1, "solar absorptance alpha [-]")
+    infiltration_w_per_c: float = _num(
+        0.0, 0, 1e4, "infiltration conductance (not given by the paper) [W/degC]"
     )
-    warmup_days: int = Field(
-        7, ge=0, le=60, description="days of first-day weather run before the start [d]"
-    )
+    warmup_days: int = _num(7, 0, 60, "days of first-day weather run before the start [d]")
 
 
 class LoadConfig(_Section):
     """One secondary load group on a daily schedule (local clock hours)."""
 
-    name: str = Field(..., min_length=1)
-    count: int = Field(..., ge=0, le=1000, description="number of units [-]")
-    power_w: float = Field(..., ge=0, le=10000, description="rated power per unit [W]")
-    start_hour: float = Field(..., ge=0, lt=24, description="daily switch-on [h]")
-    end_hour: float = Field(
-        ..., ge=0, le=24, description="daily switch-off [h]; below start wraps midnight"
-    )
+    name: str = Field(..., strict=True, min_length=1, max_length=100)
+    count: int = _num(..., 0, 100, "number of units [-]")
+    power_w: float = _num(..., 0, 5000, "rated power per unit [W]")
+    start_hour: float = _num(..., 0, 24, "daily switch-on [h]", hi_open=True)
+    end_hour: float = _num(..., 0, 24, "daily switch-off [h]; below start wraps midnight")
 
     @model_validator(mode="after")
     def _nonempty_window(self) -> Self:
         if self.start_hour == self.end_hour % 24 and self.end_hour != 24:
-            raise ValueError(
-                f"load '{self.name}': start_hour ({self.start_hour}) equals end_hour "
-                f"({self.end_hour}); the schedule is empty"
+            raise _related(
+                "end_hour", self.end_hour,
+                f"equals start_hour ({self.start_hour}) of load '{self.name}'; "
+                "the schedule is empty",
             )
         return self
 
@@ -206,7 +304,7 @@ def _paper_loads() -> list[LoadConfig]:
 class LoadsConfig(_Section):
     """Secondary loads (lights, fans): served together by one switch, as in the paper."""
 
-    secondary: list[LoadConfig] = Field(default_factory=_paper_loads)
+    secondary: list[LoadConfig] = Field(default_factory=_paper_loads, max_length=100)
 
 
 class Shortfall(StrEnum):
@@ -219,7 +317,7 @@ class Shortfall(StrEnum):
 class ControllerConfig(_Section):
     """MPC settings, paper section III-A and IV-B."""
 
-    horizon_steps: int = Field(144, ge=1, le=2000, description="N [steps]")
+    horizon_steps: int = _num(144, 1, 2000, "N [steps]")
     weights: Literal["paper", "priority"] = Field(
         "priority", description="paper = lambda (1,1,1,10) exactly; priority = scaled"
     )
@@ -234,29 +332,34 @@ class ControllerConfig(_Section):
         description="dp = exact dynamic programme on a grid; hybrid = DP plan as MIP start, "
         "HiGHS proves the gap; milp = HiGHS alone",
     )
-    mip_rel_gap: float = Field(0.01, ge=0, le=1, description="relative MIP gap [-]")
-    time_limit_s: float = Field(5.0, gt=0, le=3600, description="solver time limit [s]")
-    gamma_min: float = Field(-1.0, le=0, ge=-10, description="lower bound of Gamma [-]")
-    gamma_max: float = Field(2.0, ge=0, le=10, description="upper bound of Gamma [-]")
-    threads: int = Field(1, ge=1, le=64, description="solver threads [-]")
+    mip_rel_gap: float = _num(0.01, 0, 1, "relative MIP gap [-]")
+    time_limit_s: float = _num(5.0, 0.01, 3600, "solver time limit [s]")
+    gamma_min: float = _num(-1.0, -10, 0, "lower bound of Gamma [-]")
+    gamma_max: float = _num(2.0, 0, 10, "upper bound of Gamma [-]")
+    threads: int = _num(1, 1, 64, "solver threads [-]")
 
 
 class SimulationConfig(_Section):
     """Closed-loop run."""
 
+    # Not strict: a config shipped to a worker as JSON-mode data carries it as a string.
     start: datetime = Field(
         datetime.fromisoformat("2017-09-11T00:00:00-05:00"), description="first step"
     )
-    days: float = Field(7.0, gt=0, le=366, description="simulated period [d]")
-    step_s: int = Field(600, ge=60, le=3600, description="time step dt [s]")
+    days: float = _num(7.0, 0, 366, "simulated period [d]", lo_open=True)
+    step_s: int = _num(600, 60, 3600, "time step dt [s]")
     shortfall: Shortfall = Field(Shortfall.BROWNOUT, description="plant rule on energy shortfall")
 
     @model_validator(mode="after")
     def _whole_steps(self) -> Self:
         if self.start.tzinfo is None:
-            raise ValueError(f"start ({self.start.isoformat()}) needs a UTC offset")
-        if (self.days * 86400) % self.step_s:
-            raise ValueError(f"days ({self.days}) is not a whole number of {self.step_s}-s steps")
+            raise _related("start", self.start.isoformat(), "needs a UTC offset")
+        steps = self.days * 86400 / self.step_s
+        if abs(steps - round(steps)) > _WHOLE_STEP_TOL:
+            raise _related("days", self.days,
+                           f"is not a whole number of {self.step_s}-s steps ({steps:.12g})")
+        if round(steps) < 1:
+            raise _related("days", self.days, f"is shorter than one {self.step_s}-s step")
         return self
 
     @property
@@ -267,48 +370,48 @@ class SimulationConfig(_Section):
 class SupervisorConfig(_Section):
     """Safety envelope around every controller: measurement and forecast checks."""
 
-    max_measurement_age_s: float = Field(
-        300.0, gt=0, description="older readings count as missing; a reading is due every step [s]"
+    max_measurement_age_s: float = _num(
+        300.0, 1, 86400, "older readings count as missing; a reading is due every step [s]"
     )
-    max_estimate_steps: int = Field(
-        6, ge=0, le=1000, description="steps a model estimate may replace a reading [steps]"
+    max_estimate_steps: int = _num(
+        6, 0, 1000, "steps a model estimate may replace a reading [steps]"
     )
-    safe_duty_steps: int = Field(
-        3, ge=1, le=100, description="safe default: compressor on 1 step in this many [steps]"
+    safe_duty_steps: int = _num(
+        3, 1, 100, "safe default: compressor on 1 step in this many [steps]"
     )
-    forecast_tolerance_wh: float = Field(
-        30.0, ge=0, description="PV forecast error that counts as gross disagreement [Wh/step]"
+    forecast_tolerance_wh: float = _num(
+        30.0, 0, 1e6, "PV forecast error that counts as gross disagreement [Wh/step]"
     )
-    correction_steps: int = Field(
-        6, ge=0, le=1000, description="steps of PV forecast replaced after a disagreement"
+    correction_steps: int = _num(
+        6, 0, 1000, "steps of PV forecast replaced after a disagreement"
     )
 
 
 class FaultConfig(_Section):
     """Faults injected into the closed loop (all off by default), reproducible by seed."""
 
-    seed: int = Field(0, ge=0, description="random seed of every injected fault")
-    solver_failure_rate: float = Field(
-        0.0, ge=0, le=1, description="probability that an MPC solve returns no plan [-]"
+    seed: int = _num(0, 0, 2**32 - 1, "random seed of every injected fault")
+    solver_failure_rate: float = _num(
+        0.0, 0, 1, "probability that an MPC solve returns no plan [-]"
     )
-    sensor_dropout_rate: float = Field(
-        0.0, ge=0, le=1, description="probability that a measurement is missing (NaN) [-]"
+    sensor_dropout_rate: float = _num(
+        0.0, 0, 1, "probability that a measurement is missing (NaN) [-]"
     )
-    sensor_stale_rate: float = Field(
-        0.0, ge=0, le=1, description="probability that a sensor freezes for stale_steps [-]"
+    sensor_stale_rate: float = _num(
+        0.0, 0, 1, "probability that a sensor freezes for stale_steps [-]"
     )
-    stale_steps: int = Field(6, ge=1, le=1000, description="length of a frozen spell [steps]")
-    sensor_noise_c: float = Field(0.0, ge=0, le=10, description="fridge sensor noise sd [degC]")
-    sensor_noise_wh: float = Field(0.0, ge=0, le=1000, description="battery sensor noise sd [Wh]")
-    forecast_gap_rate: float = Field(
-        0.0, ge=0, le=1, description="probability of a NaN block in a step's forecast [-]"
+    stale_steps: int = _num(6, 1, 1000, "length of a frozen spell [steps]")
+    sensor_noise_c: float = _num(0.0, 0, 10, "fridge sensor noise sd [degC]")
+    sensor_noise_wh: float = _num(0.0, 0, 1000, "battery sensor noise sd [Wh]")
+    forecast_gap_rate: float = _num(
+        0.0, 0, 1, "probability of a NaN block in a step's forecast [-]"
     )
-    forecast_gap_steps: int = Field(12, ge=1, le=1000, description="NaN block length [steps]")
-    forecast_short_rate: float = Field(
-        0.0, ge=0, le=1, description="probability that a forecast is cut short [-]"
+    forecast_gap_steps: int = _num(12, 1, 1000, "NaN block length [steps]")
+    forecast_short_rate: float = _num(
+        0.0, 0, 1, "probability that a forecast is cut short [-]"
     )
-    forecast_pv_scale: float = Field(
-        1.0, ge=0, le=10, description="PV forecast = scale x truth (1 = perfect) [-]"
+    forecast_pv_scale: float = _num(
+        1.0, 0, 10, "PV forecast = scale x truth (1 = perfect) [-]"
     )
 
     @property
@@ -340,9 +443,8 @@ class ScenarioConfig(_Section):
     @model_validator(mode="after")
     def _consistent(self) -> Self:
         if 86400 % self.simulation.step_s:
-            raise ValueError(
-                f"simulation.step_s ({self.simulation.step_s}) must divide a day (86400 s)"
-            )
+            raise _related("simulation.step_s", self.simulation.step_s,
+                           "must divide a day (86400 s)")
         return self
 
     def updated(self, **sections: dict[str, Any]) -> ScenarioConfig:
@@ -357,13 +459,44 @@ class ConfigError(ValueError):
     """A configuration that fails validation; the message names field, value and rule."""
 
 
+_MAX_SHOWN = 80  # characters of a value quoted in a message (a path may be 4096)
+
+
+def _shown(value: Any) -> str:
+    text = (_toml_value(value) if isinstance(value, bool | int | float | str | datetime)
+            else repr(value))
+    if len(text) > _MAX_SHOWN:
+        text = f"{text[:_MAX_SHOWN - 20]}... ({len(text)} characters)"
+    return text
+
+
+def _rule(e: Any) -> str:
+    value = e.get("input")
+    if isinstance(value, float) and not math.isfinite(value):
+        # an int field reports NaN as "not a valid integer", which hides what is wrong
+        return "not a finite number"
+    if e["type"] == "value_error":
+        return str(e["ctx"]["error"])
+    if e["type"] == "extra_forbidden":
+        return "not a known field (check the spelling against hems config show)"
+    msg = str(e["msg"])
+    return msg[len("Input "):] if msg.startswith("Input ") else msg
+
+
 def _format_errors(err: ValidationError, source: str) -> str:
+    """One line per error: ``section.field = value: rule``."""
     lines = [f"invalid configuration in {source}:"]
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        value = e.get("input")
-        shown = "" if isinstance(value, dict) else f" = {value!r}"
-        lines.append(f"  {loc}{shown}: {e['msg']}")
+        parts = [str(p) for p in e["loc"]]
+        if e["type"] == "related_fields":
+            ctx = e["ctx"]
+            parts.append(ctx["field"])
+            value, rule = ctx["value"], ctx["rule"]
+        else:
+            value, rule = e.get("input"), _rule(e)
+        loc = ".".join(parts) or "(top level)"
+        shown = "" if isinstance(value, dict) else f" = {_shown(value)}"
+        lines.append(f"  {loc}{shown}: {rule}")
     return "\n".join(lines)
 
 
@@ -381,9 +514,18 @@ def load_config(path: str | Path | None) -> ScenarioConfig:
         return ScenarioConfig()
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as err:
         raise ConfigError(f"cannot read configuration {path}: {err.strerror}") from None
+    try:
+        # TOML is UTF-8 by definition; the locale's encoding must not decide. A BOM, as
+        # some Windows editors write, is not an error.
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path} is not UTF-8 text (byte {err.start} is 0x{raw[err.start]:02x}); "
+            "save it as UTF-8"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -402,7 +544,7 @@ def _toml_value(value: Any) -> str:
 
 
 def to_toml(config: ScenarioConfig) -> str:
-    """The scenario as TOML, each field followed by its description as a comment."""
+    """The scenario as TOML, each field followed by its description and range as a comment."""
     out: list[str] = []
     for section_name in ScenarioConfig.model_fields:
         section = getattr(config, section_name)
@@ -423,8 +565,16 @@ def _fields_toml(section: BaseModel) -> list[str]:
     for name, field in type(section).model_fields.items():
         value = getattr(section, name)
         line = f"{name} = {_toml_value(value)}"
-        if field.description:
-            line += f"  # {field.description}"
+        comment = ", ".join(filter(None, [field.description, _range_note(field)]))
+        if comment:
+            line += f"  # {comment}"
         lines.append(line)
     return lines
 
+
+def _range_note(field: FieldInfo) -> str:
+    if numeric_range(field) is not None:
+        return f"range {format_range(field)}"
+    max_length = next((m.max_length for m in field.metadata
+                       if getattr(m, "max_length", None) is not None), None)
+    return f"at most {max_length} characters" if max_length else ""

@@ -2,7 +2,11 @@
 indoor house temperature (AC off) and secondary-load demand per step.
 
 The series cover the simulated period plus one controller horizon, so a perfect forecast
-is a slice of them and the last step of the run still sees a full horizon.
+is a slice of them and the last step of the run still sees a full horizon. Weather on
+another step than the simulation's is resampled to it first (the time-weighted mean of each
+step, ``weather.resample_weather``), and a period that reaches past the end of the data is
+padded by ``weather.select_period``'s rule, with a warning: both are recorded in
+``Exogenous.weather.attrs`` ("resampled", "padded").
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from resilient_hems.config import ScenarioConfig
 from resilient_hems.models.house import indoor_temperature
 from resilient_hems.models.loads import secondary_demand_w
 from resilient_hems.models.pv import array_irradiance_w_m2, pv_energy_wh
-from resilient_hems.weather import read_weather, select_period
+from resilient_hems.weather import infer_step_s, read_weather, resample_weather, select_period
 
 
 @dataclass(frozen=True)
@@ -38,9 +42,11 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
     sim = cfg.simulation
     if weather is None:
         weather = read_weather(cfg.weather.path or None, fill_gaps=cfg.weather.fill_gaps)
-    n_total = sim.n_steps + cfg.controller.horizon_steps
-    period = select_period(weather, pd.Timestamp(sim.start), n_total, sim.step_s)
     step = sim.step_s
+    if infer_step_s(weather) != step:
+        weather = resample_weather(weather, step)
+    n_total = sim.n_steps + cfg.controller.horizon_steps
+    period = select_period(weather, pd.Timestamp(sim.start), n_total, step)
     irradiance = array_irradiance_w_m2(period, cfg.pv, cfg.site)
     pv = pv_energy_wh(
         irradiance,

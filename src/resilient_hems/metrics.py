@@ -1,5 +1,5 @@
-"""Metrics of a closed-loop run, computed from its time series (the table of
-:func:`resilient_hems.sim.loop.run_closed_loop`).
+"""Metrics of a closed-loop run, computed from its step records (the schema of
+:mod:`resilient_hems.sim.record`), returned flat (one level of keys) for tables.
 
 Definitions (all documented in REPRODUCTION.md):
 
@@ -20,40 +20,45 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from resilient_hems.messages import DecisionSource, SolveStatus
+from resilient_hems.sim.record import Col, check_schema
 
-def _percentiles(x: np.ndarray) -> dict[str, float]:
-    if x.size == 0:
-        return {"median": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
-    return {
-        "median": float(np.median(x)),
-        "p95": float(np.percentile(x, 95)),
-        "p99": float(np.percentile(x, 99)),
-        "max": float(x.max()),
-        "mean": float(x.mean()),
-    }
+
+def _percentiles(name: str, x: np.ndarray) -> dict[str, float]:
+    stats = {"median": np.median, "p95": lambda v: np.percentile(v, 95),
+             "p99": lambda v: np.percentile(v, 99), "max": np.max, "mean": np.mean}
+    return {f"{name}_{k}": float(f(x)) if x.size else 0.0 for k, f in stats.items()}
 
 
 def run_metrics(
     ts: pd.DataFrame, step_s: float, t_low_c: float, t_high_c: float, days: float | None = None
 ) -> dict[str, Any]:
     """All metrics of one run. ``days`` defaults to the simulated length."""
+    check_schema(ts)
+
+    def col(c: Col) -> np.ndarray:
+        return ts[c.value].to_numpy()
+
     step_h = step_s / 3600.0
     days = len(ts) * step_h / 24.0 if days is None else days
-    t_next = ts["t_fr_next_c"].to_numpy()
+    t_next = col(Col.T_FR_NEXT_C)
     below = np.clip(t_low_c - t_next, 0, None)
     above = np.clip(t_next - t_high_c, 0, None)
     violating = (below > 0) | (above > 0)
-    fridge_on = ts["plant_fridge_on"].to_numpy()
-    needed = (ts["cmd_u_fr"].to_numpy() == 1) | (ts["t_fr_c"].to_numpy() > t_high_c)
+    fridge_on = col(Col.PLANT_FRIDGE_ON)
+    needed = (col(Col.CMD_U_FR) == 1) | (col(Col.T_FR_C) > t_high_c)
     not_served = needed & (fridge_on == 0)
-    wanted = ts["secondary_demand_wh"].to_numpy() > 0
-    s_on = ts["plant_secondary_on"].to_numpy() == 1
+    wanted = col(Col.SECONDARY_DEMAND_WH) > 0
+    s_on = col(Col.PLANT_SECONDARY_ON) == 1
     n_wanted = int(wanted.sum())
-    sources = ts["source"].astype(str)
-    mpc_steps = ~sources.isin(["baseline", "safe_default"])
-    solve_times = ts.loc[mpc_steps, "solve_time_s"].to_numpy(dtype=float)
-    gaps = ts.loc[mpc_steps & (sources == "mpc"), "solve_gap"].to_numpy(dtype=float)
+    sources = ts[Col.SOURCE.value].astype(str).to_numpy()
+    solved = ~np.isin(sources, [DecisionSource.BASELINE, DecisionSource.SAFE_DEFAULT])
+    solve_times = col(Col.SOLVE_TIME_S)[solved].astype(float)
+    gaps = col(Col.SOLVE_GAP)[solved & (sources == DecisionSource.MPC)].astype(float)
     fridge_nh = float(not_served.sum() * step_h / days)
+    charge, discharge = col(Col.PLANT_CHARGE_WH), col(Col.PLANT_DISCHARGE_WH)
+    e_next = col(Col.E_BAT_NEXT_WH)
+    statuses = ts[Col.SOLVE_STATUS.value].astype(str).to_numpy()
     return {
         "days": days,
         "steps": len(ts),
@@ -69,27 +74,25 @@ def run_metrics(
         "secondary_not_served_pct": (
             100.0 * float((wanted & ~s_on).sum()) / n_wanted if n_wanted else 0.0
         ),
-        "secondary_served_wh": float(ts["secondary_served_wh"].sum()),
-        "secondary_demand_wh": float(ts["secondary_demand_wh"].sum()),
-        "pv_potential_wh": float(ts["pv_potential_wh"].sum()),
-        "pv_used_wh": float(ts["plant_pv_used_wh"].sum()),
-        "pv_spilled_wh": float(ts["plant_pv_spilled_wh"].sum()),
-        "battery_charge_wh": float(ts["plant_charge_wh"].sum()),
-        "battery_discharge_wh": float(ts["plant_discharge_wh"].sum()),
-        "battery_throughput_wh": float(
-            ts["plant_charge_wh"].sum() + ts["plant_discharge_wh"].sum()
-        ),
-        "battery_final_wh": float(ts["e_bat_next_wh"].iloc[-1]),
-        "battery_min_wh": float(ts["e_bat_next_wh"].min()),
-        "fast_charge_steps": int((ts["cmd_rate"] > 1).sum()),
-        "shortfall_steps": int(ts["plant_shortfall"].sum()),
-        "fallback_steps": int((sources == "fallback").sum()),
-        "previous_plan_steps": int((sources == "previous_plan").sum()),
-        "safe_default_steps": int((sources == "safe_default").sum()),
-        "estimated_state_steps": int(ts["estimated_state"].sum()),
-        "forecast_repaired_steps": int((ts["forecast_repaired"] > 0).sum()),
-        "time_limit_steps": int((ts["solve_status"].astype(str) == "time_limit").sum()),
-        "solve_time_s": _percentiles(solve_times),
-        "solve_gap": {"median": float(np.median(gaps)) if gaps.size else 0.0,
-                      "max": float(gaps.max()) if gaps.size else 0.0},
+        "secondary_served_wh": float(col(Col.SECONDARY_SERVED_WH).sum()),
+        "secondary_demand_wh": float(col(Col.SECONDARY_DEMAND_WH).sum()),
+        "pv_potential_wh": float(col(Col.PV_POTENTIAL_WH).sum()),
+        "pv_used_wh": float(col(Col.PLANT_PV_USED_WH).sum()),
+        "pv_spilled_wh": float(col(Col.PLANT_PV_SPILLED_WH).sum()),
+        "battery_charge_wh": float(charge.sum()),
+        "battery_discharge_wh": float(discharge.sum()),
+        "battery_throughput_wh": float(charge.sum() + discharge.sum()),
+        "battery_final_wh": float(e_next[-1]),
+        "battery_min_wh": float(e_next.min()),
+        "fast_charge_steps": int((col(Col.CMD_RATE) > 1).sum()),
+        "shortfall_steps": int(col(Col.PLANT_SHORTFALL).sum()),
+        "fallback_steps": int((sources == DecisionSource.FALLBACK).sum()),
+        "previous_plan_steps": int((sources == DecisionSource.PREVIOUS_PLAN).sum()),
+        "safe_default_steps": int((sources == DecisionSource.SAFE_DEFAULT).sum()),
+        "estimated_state_steps": int(col(Col.ESTIMATED_STATE).sum()),
+        "forecast_repaired_steps": int((col(Col.FORECAST_REPAIRED) > 0).sum()),
+        "time_limit_steps": int((statuses == SolveStatus.TIME_LIMIT).sum()),
+        **_percentiles("solve_time_s", solve_times),
+        "solve_gap_median": float(np.median(gaps)) if gaps.size else 0.0,
+        "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
     }

@@ -5,7 +5,8 @@ from hypothesis import strategies as st
 from pytest import approx
 
 from resilient_hems.config import ScenarioConfig, Shortfall
-from resilient_hems.sim.plant import Command, plant_params, plant_step
+from resilient_hems.messages import Command
+from resilient_hems.sim.plant import plant_params, plant_step
 
 TOL = 1e-9
 
@@ -35,10 +36,10 @@ def test_plant_step_invariants(cmd, e_bat, t_fr, pv, t_house, secondary, rule, b
     p = plant_params(cfg)
     r = plant_step(t_fr, e_bat, cmd, pv, t_house, secondary, p)
     # battery stays in its bounds
-    assert p.e_lo_wh - TOL <= r.e_bat_wh <= p.e_hi_wh + TOL
+    assert p.battery.e_lo_wh - TOL <= r.e_bat_wh <= p.battery.e_hi_wh + TOL
     # charge/discharge within their limits, never both
-    assert 0.0 <= r.charge_wh <= cmd.rate * p.charge_limit_wh + TOL
-    assert 0.0 <= r.discharge_wh <= p.discharge_limit_wh + TOL
+    assert 0.0 <= r.charge_wh <= cmd.rate * p.battery.charge_limit_wh + TOL
+    assert 0.0 <= r.discharge_wh <= p.battery.discharge_limit_wh + TOL
     assert r.charge_wh == 0.0 or r.discharge_wh == 0.0
     if not cmd.charge and not r.shortfall:
         assert r.charge_wh == 0.0
@@ -53,7 +54,7 @@ def test_plant_step_invariants(cmd, e_bat, t_fr, pv, t_house, secondary, rule, b
     assert r.fridge_on <= cmd.u_fr and r.secondary_on <= cmd.u_s
     # the battery moves by exactly eta_c charge - discharge / eta_dc
     assert r.e_bat_wh - e_bat == approx(
-        p.eta_charge * r.charge_wh - r.discharge_wh / p.eta_discharge, abs=1e-9
+        p.battery.eta_charge * r.charge_wh - r.discharge_wh / p.battery.eta_discharge, abs=1e-9
     )
     if rule is Shortfall.BROWNOUT and r.shortfall:
         assert r.fridge_on == 0 and r.secondary_on == 0

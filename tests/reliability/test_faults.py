@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.base import Forecast, Observation
 from resilient_hems.control.factory import make_controller
 from resilient_hems.control.supervisor import repair_series
 from resilient_hems.exogenous import build_exogenous
+from resilient_hems.messages import Forecast, Observation
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import run_closed_loop
 
@@ -57,12 +57,10 @@ def test_every_solve_failing_is_the_baseline_exactly(exo, baseline):
 
 
 def test_a_crashing_solver_is_caught_and_the_step_falls_back(exo):
-    sup = make_controller(DAY, "mpc")
-
     def crash(_inputs):
         raise RuntimeError("solver segfault stand-in")
 
-    sup.inner.solve = crash
+    sup = make_controller(DAY, "mpc", solve=lambda _model: crash)
     ts = run_closed_loop(DAY, sup, exo)
     assert (ts["source"] == "fallback").all()
     assert ts["solve_status"].str.startswith("error: RuntimeError").all()
@@ -149,5 +147,8 @@ def test_same_seed_same_results_bit_for_bit(exo):
     b, mb = _run(exo, **faults)
     cols = [c for c in a.columns if c != "solve_time_s"]
     assert a[cols].equals(b[cols])
-    ma.pop("solve_time_s"), mb.pop("solve_time_s")
+    timing = [k for k in ma if k.startswith("solve_time_s")]
+    assert len(timing) == 5
+    for k in timing:
+        ma.pop(k), mb.pop(k)
     assert ma == mb

@@ -19,7 +19,8 @@ CMD = [sys.executable, "-m", "resilient_hems.cli", "reproduce", "--workers", "1"
 
 def _results(path: Path) -> dict:
     summary = json.loads((path / "summary.json").read_text())
-    return {n: {k: v for k, v in m.items() if k != "solve_time_s"} for n, m in summary.items()}
+    return {n: {k: v for k, v in m.items() if not k.startswith("solve_time_s")}
+            for n, m in summary.items()}
 
 
 def test_killed_run_resumes_to_identical_results(tmp_path):

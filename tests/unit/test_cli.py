@@ -79,6 +79,6 @@ def test_reproduce_one_day_writes_everything_and_resumes(tmp_path):
 def _results(summary: dict) -> dict:
     """Everything but wall-clock timings, which are measurements of the machine."""
     return {
-        name: {k: v for k, v in m.items() if k != "solve_time_s"}
+        name: {k: v for k, v in m.items() if not k.startswith("solve_time_s")}
         for name, m in summary.items()
     }

@@ -12,8 +12,10 @@ from resilient_hems.control.factory import make_controller
 from resilient_hems.control.mpc.controller import gamma_to_command
 from resilient_hems.control.mpc.problem import Plan
 from resilient_hems.exogenous import build_exogenous
+from resilient_hems.messages import SolveStatus
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import run_closed_loop
+from resilient_hems.sim.record import DTYPES, Col
 
 ONE_DAY = ScenarioConfig().updated(simulation={"days": 1.0})
 
@@ -58,7 +60,8 @@ def test_mpc_keeps_the_first_day_in_the_band(exo):
 
 def test_metrics_by_hand():
     idx = pd.date_range("2017-09-11", periods=6, freq="10min", tz="-05:00")
-    ts = pd.DataFrame(
+    columns = {c.value: [0.0] * 6 for c in Col}
+    columns.update(
         {
             "t_fr_c": [2.0, 4.5, 5.0, 1.0, 2.0, 3.0],
             "t_fr_next_c": [4.5, 5.0, 1.0, -0.5, 3.0, 3.5],
@@ -81,9 +84,9 @@ def test_metrics_by_hand():
             "solve_gap": [0.0] * 6,
             "estimated_state": [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
             "forecast_repaired": [0.0, 3.0, 0.0, 0.0, 0.0, 0.0],
-        },
-        index=idx,
+        }
     )
+    ts = pd.DataFrame(columns, index=idx).astype({c.value: t for c, t in DTYPES.items()})
     m = run_metrics(ts, 600, 0.0, 4.0, days=1.0)
     # violating end-of-step samples: 4.5, 5.0, -0.5 -> 3 samples of 1/6 h
     assert m["fridge_violation_h_per_day"] == pytest.approx(0.5)
@@ -94,7 +97,7 @@ def test_metrics_by_hand():
     assert m["secondary_not_served_pct"] == pytest.approx(50.0)
     assert m["fallback_steps"] == 1 and m["time_limit_steps"] == 1
     assert m["estimated_state_steps"] == 1 and m["forecast_repaired_steps"] == 1
-    assert m["solve_time_s"]["median"] == pytest.approx(0.035)
+    assert m["solve_time_s_median"] == pytest.approx(0.035)
 
 
 @pytest.mark.parametrize(
@@ -109,14 +112,12 @@ def test_gamma_mapping_of_the_paper(gamma, charge, discharge, rate):
 
 
 def test_failed_solve_falls_back_to_the_baseline_in_the_same_step(exo):
-    mpc = make_controller(ONE_DAY, "mpc").inner
-    n = mpc.model.n
-    nan = np.full(n, np.nan)
+    def no_solution(inputs):
+        nan = np.full(len(inputs.pv_wh), np.nan)
+        return Plan(nan, nan, nan, nan, nan, float("nan"), status=SolveStatus.TIME_LIMIT,
+                    gap=np.inf)
 
-    def no_solution(_inputs):
-        return Plan(nan, nan, nan, nan, nan, float("nan"), status="time_limit", gap=np.inf)
-
-    mpc.solve = no_solution
+    mpc = make_controller(ONE_DAY, "mpc", solve=lambda _model: no_solution)
     ts = run_closed_loop(ONE_DAY, mpc, exo)
     baseline = run_closed_loop(ONE_DAY, make_controller(ONE_DAY, "baseline"), exo)
     assert (ts["source"] == "fallback").all()

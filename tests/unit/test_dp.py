@@ -43,7 +43,7 @@ def _random_inputs(rng: np.random.Generator, n: int, regime: str) -> HorizonInpu
     """Random but plausible inputs: "mixed", "tight" (nearly empty battery, little PV,
     warm fridge: the fridge, secondary and battery limits trade off) or "sunny" (PV up to
     300 Wh/step so the fast mode matters, battery near full so charges are clipped)."""
-    lo, hi = BASE.e_lo_wh, BASE.e_hi_wh
+    lo, hi = BASE.battery.e_lo_wh, BASE.battery.e_hi_wh
     if regime == "tight":
         e0, t0 = lo + rng.uniform(0.0, 250.0), rng.uniform(3.5, 5.0)
         pv = rng.uniform(0.0, 130.0, n) * (rng.random(n) < 0.3)
@@ -73,14 +73,14 @@ def _brute_force(model: ControllerModel, inputs: HorizonInputs,
                  u_fr: np.ndarray | None = None) -> float:
     """Best feasible J over every (u_fr, u_s, fast) sequence, scored by simulate_model;
     with ``u_fr`` given, over every (u_s, fast) sequence with that compressor schedule."""
-    normal = min(1.0, model.gamma_max) * model.charge_unit_wh
+    normal = min(1.0, model.gamma_max) * model.battery.charge_limit_wh
     options = []
     for k in range(model.n):
         opts = []
         for fr in (0, 1) if u_fr is None else (int(u_fr[k]),):
             for u_s in (0, 1) if inputs.secondary_wh[k] > 0 else (0,):
                 opts.append((fr, u_s, False))
-                load = fr * model.fridge_energy_wh + u_s * inputs.secondary_wh[k]
+                load = fr * model.fridge.energy_on_wh + u_s * inputs.secondary_wh[k]
                 if inputs.pv_wh[k] - load / model.eta_inverter > normal:
                     opts.append((fr, u_s, True))
         options.append(opts)
@@ -113,12 +113,12 @@ def _assert_consistent(model: ControllerModel, inputs: HorizonInputs, plan) -> N
 def _assert_feasible(model: ControllerModel, plan) -> None:
     assert plan.status == "optimal"
     assert np.all(plan.t_fr_c >= model.t_lo_c - 1e-9)
-    assert np.all(plan.e_bat_wh >= model.e_lo_wh - 1e-9)
-    assert np.all(plan.e_bat_wh <= model.e_hi_wh + 1e-9)
+    assert np.all(plan.e_bat_wh >= model.battery.e_lo_wh - 1e-9)
+    assert np.all(plan.e_bat_wh <= model.battery.e_hi_wh + 1e-9)
     assert np.all(plan.gamma >= model.gamma_min - 1e-12)
     assert np.all(plan.gamma <= model.gamma_max + 1e-12)
-    discharge = np.maximum(-plan.gamma, 0.0) * model.charge_unit_wh
-    assert np.all(discharge <= model.discharge_max_wh + 1e-9)
+    discharge = np.maximum(-plan.gamma, 0.0) * model.battery.charge_limit_wh
+    assert np.all(discharge <= model.battery.discharge_limit_wh + 1e-9)
 
 
 # Cases: (seed, N, regime, model, weights); each enumeration stays below ~2^15 sequences.
@@ -189,7 +189,7 @@ def test_default_grid_matches_brute_force(seed):
 def test_hand_case_runs_fridge_first():
     """N = 3, no PV, house 30 degC, T0 = 4.5 degC: cool now, idle, cool again."""
     model = dataclasses.replace(BASE, n=3)
-    a, b, d = model.fridge_a, model.fridge_b_on_c, model.fridge_d
+    a, b, d = model.fridge.a, model.fridge.b_on_c, model.fridge.d
     t0, th = 4.5, 30.0
     inputs = HorizonInputs(t0, 3000.0, np.zeros(3), np.full(3, th), np.zeros(3))
     # step 0: running is feasible (T1 = 1.82 >= 0); idling would give T1 = 5.63, a slack
@@ -210,8 +210,8 @@ def test_hand_case_runs_fridge_first():
     np.testing.assert_array_equal(plan.u_fr, [1.0, 0.0, 1.0])
     np.testing.assert_array_equal(plan.u_s, [0.0, 0.0, 0.0])
     assert plan.t_fr_c.max() <= model.t_hi_c
-    expected = -model.weights.battery * (3 * 3000.0 - 3 * model.fridge_energy_wh
-                                         - model.fridge_energy_wh)
+    expected = -model.weights.battery * (3 * 3000.0 - 3 * model.fridge.energy_on_wh
+                                         - model.fridge.energy_on_wh)
     assert plan.objective == pytest.approx(expected, abs=1e-9)
     assert plan.info["value_estimate"] == pytest.approx(plan.objective, abs=1e-3)
 
@@ -219,12 +219,12 @@ def test_hand_case_runs_fridge_first():
 def test_empty_battery_at_night_keeps_fridge_off():
     """At e_lo with no PV nothing can be drawn: the only feasible plan is all off."""
     model = dataclasses.replace(BASE, n=6)
-    inputs = HorizonInputs(4.5, model.e_lo_wh, np.zeros(6), np.full(6, 30.0),
+    inputs = HorizonInputs(4.5, model.battery.e_lo_wh, np.zeros(6), np.full(6, 30.0),
                            np.full(6, SECONDARY_WH))
     plan = solve_dp(model, inputs)
     _assert_feasible(model, plan)
     assert plan.u_fr.sum() == 0 and plan.u_s.sum() == 0
-    np.testing.assert_allclose(plan.e_bat_wh, model.e_lo_wh)
+    np.testing.assert_allclose(plan.e_bat_wh, model.battery.e_lo_wh)
 
 
 def test_rejects_weights_that_favour_spilling():
@@ -256,7 +256,7 @@ def _problems(draw):
     sec = draw(st.lists(st.sampled_from([0.0, 8.0, 43.33, SECONDARY_WH]), min_size=n,
                         max_size=n))
     t0 = draw(st.floats(0.0, 8.0))
-    e0 = draw(st.floats(base.e_lo_wh, base.e_hi_wh))
+    e0 = draw(st.floats(base.battery.e_lo_wh, base.battery.e_hi_wh))
     model = dataclasses.replace(base, n=n, weights=weights)
     return model, HorizonInputs(t0, e0, np.asarray(pv, float), np.asarray(th), np.asarray(sec))
 
@@ -450,8 +450,8 @@ def test_refinement_skips_one_early_load_to_serve_two_later_ones():
     40-Wh loads at steps 2 and 3 draw (load / (eta_inv eta_dc)). Serving step 0 is worth
     N - 0 = 6, steps 2 and 3 are worth 4 + 3 = 7: the refinement must switch to them."""
     model = dataclasses.replace(LOSS_AWARE, n=6)
-    loss = model.eta_inverter * model.eta_discharge
-    e0 = model.e_lo_wh + 80.0 / loss + 1.0
+    loss = model.eta_inverter * model.battery.eta_discharge
+    e0 = model.battery.e_lo_wh + 80.0 / loss + 1.0
     sec = np.array([80.0, 0.0, 40.0, 40.0, 0.0, 0.0])
     inputs = HorizonInputs(2.0, e0, np.zeros(6), np.full(6, 2.0), sec)
     u_fr = np.zeros(6)
@@ -482,7 +482,7 @@ def test_refinement_matches_enumeration_with_the_compressor_fixed(seed, regime):
     u_fr = solve_dp(model, inputs, DPGrid(refine=None)).u_fr
     best = _brute_force(model, inputs, u_fr)
     start = _replayed(model, inputs, u_fr, np.zeros(model.n))
-    whole = RefineGrid(half_width_wh=model.e_hi_wh - model.e_lo_wh)
+    whole = RefineGrid(half_width_wh=model.battery.e_hi_wh - model.battery.e_lo_wh)
     plan = refine_plan(model, inputs, start, whole) or start
     _assert_feasible(model, plan)
     _assert_consistent(model, inputs, plan)

@@ -18,6 +18,7 @@ from resilient_hems.weather import (
     BUNDLED_YEAR,
     REQUIRED_COLUMNS,
     WeatherError,
+    WeatherPadding,
     bundled_path,
     infer_step_s,
     read_weather,
@@ -343,16 +344,46 @@ def _frame(step_min: int, ghi: list[float]) -> pd.DataFrame:
     return pd.DataFrame({"ghi": ghi, "temp_air": [20.0 + k for k in range(len(ghi))]}, index=idx)
 
 
-def test_resample_15_to_10_min_hold_by_hand() -> None:
-    # 15-min rows 12:00 a, 12:15 b, 12:30 c cover [12:00, 12:45). 10-min steps starting at
-    # 12:00 and 12:10 lie in a's interval, 12:20 in b's, 12:30 and 12:40 in c's.
+def test_resample_15_to_10_min_by_hand() -> None:
+    # 15-min rows 12:00 a, 12:15 b, 12:30 c cover [12:00, 12:45). The 10-min step from 12:00
+    # lies in a's interval, 12:10 is half a, half b, 12:20 lies in b's, 12:30 in c's; the
+    # step from 12:40 would reach past 12:45 and is dropped.
     out = resample_weather(_frame(15, [100.0, 200.0, 300.0]), 600)
-    expected_times = pd.date_range(f"2017-09-12T12:00{TZ}", periods=5, freq="10min")
+    expected_times = pd.date_range(f"2017-09-12T12:00{TZ}", periods=4, freq="10min")
     assert out.index.equals(expected_times)
-    assert out["ghi"].tolist() == [100.0, 100.0, 200.0, 300.0, 300.0]
-    assert out["temp_air"].tolist() == [20.0, 20.0, 21.0, 22.0, 22.0]
+    assert out["ghi"].tolist() == [100.0, 150.0, 200.0, 300.0]
+    assert out["temp_air"].tolist() == [20.0, 20.5, 21.0, 22.0]
     assert infer_step_s(out) == 600
-    assert "sample-and-hold" in out.attrs["resampled"]
+    assert "time-weighted mean" in out.attrs["resampled"]
+
+
+def test_resampling_the_bundled_year_to_10_min_keeps_every_days_irradiation() -> None:
+    year = read_weather(BUNDLED_YEAR, fill_gaps=True)
+    ten = resample_weather(year, 600)
+    assert len(ten) == 365 * 144 and ten.index[0] == year.index[0]
+    wh_15 = (year["ghi"] * 0.25).groupby(year.index.date).sum()
+    wh_10 = (ten["ghi"] / 6.0).groupby(ten.index.date).sum()
+    # a day's energy moves only by what the one 10-min step straddling midnight (none: 15
+    # and 10 min both divide the day) would carry: equal to rounding
+    assert_allclose(wh_10.to_numpy(), wh_15.to_numpy(), rtol=1e-12, atol=1e-9)
+
+
+def test_a_december_week_on_the_year_wraps_into_january_with_a_warning() -> None:
+    year = read_weather(BUNDLED_YEAR, fill_gaps=True)
+    start = pd.Timestamp(f"2017-12-28T00:00{TZ}")
+    with pytest.warns(WeatherPadding, match=r"the last 384 step\(s\).*one year earlier"):
+        week = select_period(year, start, 8 * 96, 900)
+    assert week.index[0] == start and week.index[-1] == pd.Timestamp(f"2018-01-04T23:45{TZ}")
+    jan = year.loc[f"2017-01-01T00:00{TZ}":f"2017-01-04T23:45{TZ}"]
+    np.testing.assert_array_equal(week.iloc[-384:].to_numpy(), jan.to_numpy())
+    assert "one year earlier" in week.attrs["padded"]
+
+
+def test_the_irma_file_repeats_its_last_day_for_a_look_ahead_past_its_end() -> None:
+    df = read_weather()
+    with pytest.warns(WeatherPadding, match="the data's last day"):
+        out = select_period(df, pd.Timestamp(f"2017-09-18T00:00{TZ}"), 2 * 144, 600)
+    np.testing.assert_array_equal(out.iloc[144:].to_numpy(), out.iloc[:144].to_numpy())
 
 
 def test_resample_30_to_10_min_hold_preserves_energy() -> None:
@@ -441,7 +472,7 @@ def test_select_period_wrong_step() -> None:
         select_period(df, pd.Timestamp(f"2017-09-11T00:00{TZ}"), 10, 900)
     msg = str(exc.value)
     assert "weather step is 600 s (10 min) but the simulation step is 900 s (15 min)" in msg
-    assert "resample_weather(df, 900)" in msg
+    assert "resample it to the simulation step" in msg
 
 
 def test_select_period_off_grid() -> None:

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from resilient_hems.control.base import Decision, Forecast, Observation
+from resilient_hems.control.mpc.problem import ControllerModel
+from resilient_hems.messages import Command, Decision, DecisionSource, Forecast, Observation
 from resilient_hems.models.battery import discharge_wh
-from resilient_hems.sim.plant import Command, PlantParams
 
 
 def thermostat(t_fr_c: float, was_on: int, t_low_c: float, t_high_c: float) -> int:
@@ -23,27 +23,29 @@ def thermostat(t_fr_c: float, was_on: int, t_low_c: float, t_high_c: float) -> i
 
 @dataclass
 class BaselineController:
-    """Thermostat + charge controller. Keeps the thermostat's latch between steps."""
+    """Thermostat + charge controller. Keeps the thermostat's latch between steps.
 
-    plant: PlantParams
-    t_low_c: float
-    t_high_c: float
+    It judges what the battery can deliver with the controller's model of the house (the
+    plant's truth is not the controller's to read); the thermostat's band is the model's."""
+
+    model: ControllerModel
     name: str = "baseline"
     wants_cooling: int = 0
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
-        self.wants_cooling = thermostat(obs.t_fr_c, self.wants_cooling, self.t_low_c, self.t_high_c)
-        return Decision(command=self.command(obs, forecast), source=self.name)
+        m = self.model
+        self.wants_cooling = thermostat(obs.t_fr_c, self.wants_cooling, m.t_lo_c, m.t_hi_c)
+        return Decision(command=self.command(obs, forecast), source=DecisionSource.BASELINE)
 
     def command(self, obs: Observation, forecast: Forecast) -> Command:
         """This step's command from the current latch (no state change)."""
-        p = self.plant
+        m, b = self.model, self.model.battery
         u_s = int(forecast.secondary_wh[0] > 0)
-        load = (self.wants_cooling * p.fridge.energy_on_wh + u_s * forecast.secondary_wh[0])
-        load /= p.eta_inverter
+        load = (self.wants_cooling * m.fridge.energy_on_wh + u_s * forecast.secondary_wh[0])
+        load /= m.eta_inverter
         pv = float(forecast.pv_wh[0])
         available = pv + discharge_wh(
-            float("inf"), obs.e_bat_wh, p.e_lo_wh, p.discharge_limit_wh, p.eta_discharge
+            float("inf"), obs.e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
         )
         if load > available:
             return Command(u_fr=0, u_s=0, charge=int(pv > 0), discharge=0)

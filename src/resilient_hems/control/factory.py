@@ -1,30 +1,82 @@
-"""Build a controller of a scenario by name: ``baseline`` or ``mpc`` (MILP or DP backend)."""
+"""The registry of controller variants and ``make_controller``, the only way to build one.
+
+A variant is a controller kind (``baseline`` or ``mpc``) with overrides of the scenario's
+``[controller]`` section, so every named run of the project (the paper's formulation, the
+lossless model, the hybrid solver) is one entry here, used alike by ``hems simulate``,
+``hems reproduce``, ``hems bench`` and the sweeps.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import partial
+from types import MappingProxyType
+from typing import Any, Literal
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.base import Controller
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
-from resilient_hems.control.mpc.dp import WarmDP
+from resilient_hems.control.mpc.dp import WarmDP, solve_dp
+from resilient_hems.control.mpc.faulty import failing
 from resilient_hems.control.mpc.hybrid import solve_hybrid
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import ControllerModel, controller_model
 from resilient_hems.control.supervisor import Supervisor
-from resilient_hems.sim.faults import FaultInjector
-from resilient_hems.sim.plant import plant_params
-
-CONTROLLERS = ("baseline", "mpc")
 
 
-def make_controller(cfg: ScenarioConfig, kind: str) -> Controller:
-    """A fresh controller behind its supervisor (no state carried over from another run)."""
-    if kind not in CONTROLLERS:
-        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")
+@dataclass(frozen=True)
+class Variant:
+    """A named controller: its kind and its ``[controller]`` overrides."""
+
+    name: str
+    kind: Literal["baseline", "mpc"]
+    overrides: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+
+VARIANTS = MappingProxyType({v.name: v for v in (
+    Variant("baseline", "baseline", {}, "the paper's rule-based controller (section III-C)"),
+    Variant("mpc", "mpc", {}, "the default MPC: priority weights, losses in the model, DP"),
+    Variant("mpc_lossless", "mpc", {"controller_model": "paper"},
+            "priority weights, the paper's lossless controller model"),
+    Variant("mpc_paper", "mpc", {"weights": "paper", "controller_model": "paper"},
+            "the paper's formulation exactly: its weights and its lossless model"),
+    Variant("mpc_hybrid", "mpc", {"solver": "hybrid"},
+            "the default MPC with the DP's plan as HiGHS's MIP start"),
+)})
+"""Every named controller, by name."""
+
+REPRODUCTION = ("baseline", "mpc", "mpc_lossless", "mpc_paper")
+"""The variants of ``hems reproduce``."""
+
+SolveFactory = Callable[[ControllerModel], Solve]
+"""Builds an MPC's solve from its model (the bench's alternative grids and references)."""
+
+
+def variant(kind: str) -> Variant:
+    """The variant called ``kind``; a ValueError naming the known ones otherwise."""
+    if kind not in VARIANTS:
+        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(VARIANTS)}")
+    return VARIANTS[kind]
+
+
+def variant_config(cfg: ScenarioConfig, kind: str) -> ScenarioConfig:
+    """The scenario as variant ``kind`` runs it (its controller overrides applied)."""
+    v = variant(kind)
+    return cfg.updated(controller=v.overrides) if v.overrides else cfg
+
+
+def make_controller(cfg: ScenarioConfig, kind: str, solve: SolveFactory | None = None
+                    ) -> Controller:
+    """A fresh controller of variant ``kind`` behind its supervisor (no state carried over
+    from another run). ``solve`` replaces the MPC's solver; solver faults of
+    ``cfg.faults`` wrap whichever solve it gets."""
+    v = variant(kind)
+    cfg = variant_config(cfg, kind)
     model = controller_model(cfg)
-    inner = _baseline(cfg) if kind == "baseline" else _mpc(cfg, model)
+    inner = BaselineController(model) if v.kind == "baseline" else _mpc(cfg, model, solve)
     return Supervisor(
         inner=inner,
         model=model,
@@ -34,25 +86,30 @@ def make_controller(cfg: ScenarioConfig, kind: str) -> Controller:
     )
 
 
-def _baseline(cfg: ScenarioConfig) -> BaselineController:
-    return BaselineController(
-        plant=plant_params(cfg), t_low_c=cfg.fridge.t_low_c, t_high_c=cfg.fridge.t_high_c
-    )
+def cold_solve(cfg: ScenarioConfig, kind: str) -> Solve:
+    """The solver of MPC variant ``kind`` without the closed loop's warm start, for
+    horizons that do not follow each other (the bench's samples)."""
+    if variant(kind).kind != "mpc":
+        raise ValueError(f"controller {kind!r} has no solver")
+    cfg = variant_config(cfg, kind)
+    return _default_solve(cfg, controller_model(cfg), warm=False)
 
 
-def _mpc(cfg: ScenarioConfig, model: ControllerModel) -> MPCController:
+def _default_solve(cfg: ScenarioConfig, model: ControllerModel, warm: bool = True) -> Solve:
     c = cfg.controller
     if c.solver == "dp":
-        solve: Solve = WarmDP(model)
-    else:
-        milp = MILPSolver(
-            model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
-                               threads=c.threads)
-        )
-        solve = milp.solve if c.solver == "milp" else partial(solve_hybrid, model, milp)
-    if cfg.faults.solver_failure_rate > 0:
-        solve = FaultInjector(cfg.faults, cfg.simulation.step_s).failing(solve)
-    return MPCController(
-        model=model, solve=solve, fallback=_baseline(cfg),
-        fast_factor=cfg.battery.fast_charge_factor,
+        return WarmDP(model) if warm else partial(solve_dp, model)
+    milp = MILPSolver(
+        model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
+                           threads=c.threads)
     )
+    return milp.solve if c.solver == "milp" else partial(solve_hybrid, model, milp)
+
+
+def _mpc(cfg: ScenarioConfig, model: ControllerModel, solve: SolveFactory | None
+         ) -> MPCController:
+    chosen = _default_solve(cfg, model) if solve is None else solve(model)
+    if cfg.faults.solver_failure_rate > 0:
+        chosen = failing(chosen, cfg.faults)
+    return MPCController(model=model, solve=chosen, fallback=BaselineController(model),
+                         fast_factor=cfg.battery.fast_charge_factor)

@@ -24,9 +24,16 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from resilient_hems.config import SupervisorConfig
-from resilient_hems.control.base import Controller, Decision, Forecast, Observation
+from resilient_hems.control.base import Controller
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, simulate_model
-from resilient_hems.sim.plant import Command
+from resilient_hems.messages import (
+    Command,
+    Decision,
+    DecisionSource,
+    Forecast,
+    Observation,
+    SolveStatus,
+)
 
 T_FR_RANGE_C = (-30.0, 60.0)  # what a fridge thermometer can plausibly read [degC]
 E_BAT_MARGIN = 1.05  # a battery reading up to 5 % above capacity is still plausible
@@ -91,7 +98,8 @@ class Supervisor:
             self.model, inp, np.array([cmd.u_fr]), np.array([cmd.u_s]),
             np.array([cmd.rate > 1.0]),
         )
-        return float(t1[0]), float(np.clip(e1[0], self.model.e_lo_wh, self.model.e_hi_wh))
+        b = self.model.battery
+        return float(t1[0]), float(np.clip(e1[0], b.e_lo_wh, b.e_hi_wh))
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
         fc, n_repaired = self._repair(forecast)
@@ -99,7 +107,7 @@ class Supervisor:
         n_repaired += n_pv
         predicted = self._predicted()
         t_ok = self._valid(obs.t_fr_c, T_FR_RANGE_C, obs.t_fr_age_s)
-        e_range = (0.0, E_BAT_MARGIN * self.model.e_hi_wh)
+        e_range = (0.0, E_BAT_MARGIN * self.model.battery.e_hi_wh)
         e_ok = self._valid(obs.e_bat_wh, e_range, obs.e_bat_age_s)
         estimated = not (t_ok and e_ok)
         if estimated:
@@ -113,9 +121,7 @@ class Supervisor:
             self._estimated_steps = 0
         decision = self.inner.decide(obs, fc)
         self._remember(obs.t_fr_c, obs.e_bat_wh, decision.command, fc)
-        extra = {**decision.extra, "forecast_repaired": float(n_repaired),
-                 "estimated_state": float(estimated)}
-        return replace(decision, extra=extra)
+        return replace(decision, forecast_repaired=n_repaired, estimated_state=estimated)
 
     def _remember(self, t: float, e: float, cmd: Command, fc: Forecast) -> None:
         self._state = (t, e)
@@ -125,8 +131,9 @@ class Supervisor:
         on = int(obs.k % self.limits.safe_duty_steps == 0)
         cmd = Command(u_fr=on, u_s=0, charge=1, discharge=int(on))
         self._state, self._last = None, None
-        return Decision(command=cmd, source="safe_default", status="no valid measurement",
-                        extra={"forecast_repaired": float(n_repaired), "estimated_state": 1.0})
+        return Decision(command=cmd, source=DecisionSource.SAFE_DEFAULT,
+                        status=SolveStatus.NO_MEASUREMENT, forecast_repaired=n_repaired,
+                        estimated_state=True)
 
     def _repair(self, forecast: Forecast) -> tuple[Forecast, int]:
         n, period = self.horizon, self.steps_per_day
@@ -137,7 +144,8 @@ class Supervisor:
         if clear is not None:
             clear, _ = repair_series(clear, n, period)
         repaired = Forecast(pv_wh=np.clip(pv, 0.0, None), t_house_c=th,
-                            secondary_wh=np.clip(sec, 0.0, None), pv_clearsky_wh=clear)
+                            secondary_wh=np.clip(sec, 0.0, None), pv_clearsky_wh=clear,
+                            time=forecast.time)
         return repaired, a + b + c
 
     def _check_pv(self, obs: Observation, fc: Forecast) -> tuple[Forecast, int]:

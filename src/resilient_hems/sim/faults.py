@@ -1,7 +1,7 @@
-"""Fault injection for the closed loop: failing solves, missing, frozen and noisy sensors,
-holes in and truncation of the forecast. Every fault draws from its own random stream
-(spawned from ``faults.seed``), so a run is reproducible and switching one fault on does
-not change when another one strikes.
+"""Sensor faults: missing, frozen and noisy readings. :class:`FaultySensors` wraps a
+plant, so the plant runs on the truth and only what the controller reads is corrupted; the
+loop has no fault code (forecast faults: ``forecast.faulty``, solver faults:
+``control.mpc.faulty``, random streams: ``fault_streams``).
 """
 
 from __future__ import annotations
@@ -9,28 +9,32 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pandas as pd
 
 from resilient_hems.config import FaultConfig
-from resilient_hems.control.base import Forecast, Observation
-from resilient_hems.control.mpc.controller import Solve, failed_plan
-from resilient_hems.control.mpc.problem import HorizonInputs, Plan
+from resilient_hems.fault_streams import SENSOR_NOISE, SENSOR_STALE, fault_stream
+from resilient_hems.messages import Command, Observation
+from resilient_hems.sim.plant import Plant, PlantStep
 
 
 @dataclass
-class FaultInjector:
-    """Corrupts what the controller sees; the plant always runs on the truth."""
+class FaultySensors:
+    """A plant whose readings are noisy, frozen or missing; what it does is untouched."""
 
+    plant: Plant
     cfg: FaultConfig
     step_s: float
-    _rngs: list[np.random.Generator] = field(init=False)
+    _noise: np.random.Generator = field(init=False)
+    _stale_rng: np.random.Generator = field(init=False)
     _frozen: dict[str, tuple[float, int, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(
-            self.cfg.seed).spawn(4)]
+        self._noise = fault_stream(self.cfg, SENSOR_NOISE)
+        self._stale_rng = fault_stream(self.cfg, SENSOR_STALE)
 
-    def observe(self, obs: Observation) -> Observation:
-        rng, c = self._rngs[0], self.cfg
+    def observe(self, now: pd.Timestamp) -> Observation:
+        obs = self.plant.observe(now)
+        rng, c = self._noise, self.cfg
         t, e = obs.t_fr_c, obs.e_bat_wh
         if c.sensor_noise_c:
             t += rng.normal(0.0, c.sensor_noise_c)
@@ -43,6 +47,9 @@ class FaultInjector:
             e = float("nan")
         return replace(obs, t_fr_c=t, e_bat_wh=e, t_fr_age_s=t_age, e_bat_age_s=e_age)
 
+    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
+        return self.plant.apply(command, now)
+
     def _stale(self, name: str, value: float, k: int) -> tuple[float, float]:
         """A frozen sensor repeats the reading it froze at; its age grows."""
         if name in self._frozen:
@@ -50,31 +57,6 @@ class FaultInjector:
             if k < until:
                 return frozen_value, (k - since) * self.step_s
             del self._frozen[name]
-        if self._rngs[1].random() < self.cfg.sensor_stale_rate:
+        if self._stale_rng.random() < self.cfg.sensor_stale_rate:
             self._frozen[name] = (value, k, k + self.cfg.stale_steps)
         return value, 0.0
-
-    def forecast(self, fc: Forecast) -> Forecast:
-        rng, c = self._rngs[2], self.cfg
-        n = len(fc)
-        arrays = [fc.pv_wh * c.forecast_pv_scale, fc.t_house_c.copy(), fc.secondary_wh.copy()]
-        if rng.random() < c.forecast_gap_rate:
-            start = int(rng.integers(0, n))
-            for a in arrays:
-                a[start : start + c.forecast_gap_steps] = np.nan
-        if rng.random() < c.forecast_short_rate:
-            cut = int(rng.integers(1, n))
-            arrays = [a[:cut] for a in arrays]
-        clear = None if fc.pv_clearsky_wh is None else fc.pv_clearsky_wh[: len(arrays[0])]
-        return Forecast(*arrays, pv_clearsky_wh=clear)
-
-    def failing(self, solve: Solve) -> Solve:
-        """``solve`` that, at the configured rate, returns no plan (as after a time-out)."""
-        rng, rate = self._rngs[3], self.cfg.solver_failure_rate
-
-        def maybe_fail(inputs: HorizonInputs) -> Plan:
-            if rng.random() < rate:
-                return failed_plan(len(inputs.pv_wh), "injected_failure")
-            return solve(inputs)
-
-        return maybe_fail

@@ -16,52 +16,43 @@ Two choices the paper leaves open are made here and documented in REPRODUCTION.m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
+
+import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, Shortfall
-from resilient_hems.models.battery import charge_wh, discharge_wh, next_energy_wh
+from resilient_hems.exogenous import Exogenous
+from resilient_hems.messages import Command, Observation
+from resilient_hems.models.battery import (
+    BatteryParams,
+    battery_params,
+    charge_wh,
+    discharge_wh,
+    next_energy_wh,
+)
 from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics, next_temperature_c
 
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Everything the plant needs for one step, in per-step energies [Wh]."""
+    """Everything the plant needs for one step: the same component parameter objects the
+    controller model holds, the inverter and the shortfall rule."""
 
     fridge: FridgeDynamics
-    e_lo_wh: float
-    e_hi_wh: float
-    charge_limit_wh: float  # normal-mode limit per step; fast = x_bat = 2 times it
-    discharge_limit_wh: float
-    eta_charge: float
-    eta_discharge: float
+    battery: BatteryParams  # normal charge limit per step; fast = x_bat times it
     eta_inverter: float
     shortfall: Shortfall
 
 
 def plant_params(cfg: ScenarioConfig) -> PlantParams:
     """The plant of a scenario."""
-    b, step = cfg.battery, cfg.simulation.step_s
+    step = cfg.simulation.step_s
     return PlantParams(
         fridge=fridge_dynamics(cfg.fridge, step),
-        e_lo_wh=b.min_energy_wh,
-        e_hi_wh=b.capacity_wh,
-        charge_limit_wh=b.charge_wh_per_step(step),
-        discharge_limit_wh=b.discharge_wh_per_step(step),
-        eta_charge=b.eta_charge,
-        eta_discharge=b.eta_discharge,
+        battery=battery_params(cfg.battery, step),
         eta_inverter=cfg.inverter.efficiency,
         shortfall=cfg.simulation.shortfall,
     )
-
-
-@dataclass(frozen=True)
-class Command:
-    """Applied commands: loads on/off and the charge controller's c and x_bat (1 or 2)."""
-
-    u_fr: int
-    u_s: int
-    charge: int = 1
-    rate: float = 1.0  # x_bat: multiple of the normal charge limit (2 = fast)
-    discharge: int = 1
 
 
 @dataclass(frozen=True)
@@ -80,6 +71,68 @@ class StepResult:
     discharge_wh: float
 
 
+@dataclass(frozen=True)
+class PlantStep:
+    """What one step did to the house: its true state at the start, the step's exogenous
+    inputs and the result; ``fridge_energy_wh`` is the energy the compressor drew."""
+
+    t_fr_c: float
+    e_bat_wh: float
+    t_house_c: float
+    pv_potential_wh: float
+    secondary_demand_wh: float
+    fridge_energy_wh: float
+    result: StepResult
+
+
+class Plant(Protocol):
+    """A house the loop can run: the simulated one here, a real one behind MQTT later."""
+
+    def observe(self, now: pd.Timestamp) -> Observation:
+        """The measurements at the start of the step beginning at ``now``."""
+        ...
+
+    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
+        """Carry out ``command`` over the step beginning at ``now``; what was served."""
+        ...
+
+
+class SimulatedPlant:
+    """The plant model driven by the exogenous truth; its sensors read the true state."""
+
+    def __init__(self, params: PlantParams, exo: Exogenous, t_fr0_c: float, e_bat0_wh: float):
+        self.params, self.exo = params, exo
+        self.t_fr_c, self.e_bat_wh = t_fr0_c, e_bat0_wh
+        self._k = 0
+
+    @classmethod
+    def of(cls, cfg: ScenarioConfig, exo: Exogenous) -> SimulatedPlant:
+        """The plant of a scenario, in its initial state."""
+        return cls(plant_params(cfg), exo, cfg.fridge.initial_temp_c,
+                   cfg.battery.initial_energy_wh)
+
+    def _step(self, now: pd.Timestamp) -> int:
+        k = self._k
+        if k >= len(self.exo.times) or self.exo.times[k] != now:
+            k = int(self.exo.times.get_loc(now))
+        return k
+
+    def observe(self, now: pd.Timestamp) -> Observation:
+        k = self._step(now)
+        return Observation(k=k, time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
+                           pv_last_wh=self.exo.pv_wh[k - 1] if k else float("nan"))
+
+    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
+        k, exo, p = self._step(now), self.exo, self.params
+        res = plant_step(self.t_fr_c, self.e_bat_wh, command, exo.pv_wh[k], exo.t_house_c[k],
+                         exo.secondary_wh[k], p)
+        done = PlantStep(t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh, t_house_c=exo.t_house_c[k],
+                         pv_potential_wh=exo.pv_wh[k], secondary_demand_wh=exo.secondary_wh[k],
+                         fridge_energy_wh=res.fridge_on * p.fridge.energy_on_wh, result=res)
+        self.t_fr_c, self.e_bat_wh, self._k = res.t_fr_c, res.e_bat_wh, k + 1
+        return done
+
+
 def _served(cmd: Command, secondary_wh: float, p: PlantParams) -> tuple[int, int, float]:
     load = (cmd.u_fr * p.fridge.energy_on_wh + cmd.u_s * secondary_wh) / p.eta_inverter
     return cmd.u_fr, cmd.u_s, load
@@ -95,8 +148,9 @@ def plant_step(
     p: PlantParams,
 ) -> StepResult:
     """Advance the plant one step under ``cmd`` with PV potential ``pv_wh``."""
+    b = p.battery
     available = pv_wh + discharge_wh(
-        float("inf"), e_bat_wh, p.e_lo_wh, p.discharge_limit_wh, p.eta_discharge
+        float("inf"), e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
     )
     fr, s, load = _served(cmd, secondary_wh, p)
     short = int(load > available + 1e-9)
@@ -109,17 +163,17 @@ def plant_step(
         # a brown-out leaves the charge controller working: PV still charges at normal rate
         charging = cmd.charge or short
         rate = max(cmd.rate, 1.0)
-        c = charge_wh(pv_wh - load, e_bat_wh, p.e_hi_wh, rate * p.charge_limit_wh, p.eta_charge)
+        c = charge_wh(pv_wh - load, e_bat_wh, b.e_hi_wh, rate * b.charge_limit_wh, b.eta_charge)
         c *= charging
         d = 0.0
         pv_used = load + c
     else:
         c = 0.0
-        d = discharge_wh(load - pv_wh, e_bat_wh, p.e_lo_wh, p.discharge_limit_wh, p.eta_discharge)
+        d = discharge_wh(load - pv_wh, e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge)
         pv_used = pv_wh
     return StepResult(
         t_fr_c=float(next_temperature_c(t_fr_c, fr, t_house_c, p.fridge)),
-        e_bat_wh=next_energy_wh(e_bat_wh, c, d, p.eta_charge, p.eta_discharge),
+        e_bat_wh=next_energy_wh(e_bat_wh, c, d, b.eta_charge, b.eta_discharge),
         fridge_on=fr,
         secondary_on=s,
         shortfall=short,

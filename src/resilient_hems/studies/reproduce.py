@@ -1,10 +1,11 @@
 """Reproduce the paper's Irma week: both controllers on the base system (size A), the
 results table beside the paper's Table I, every time series, and the figures.
 
-Runs ``baseline`` and ``mpc`` (the default MPC: priority weights, the inverter and battery
-losses in the controller model) plus named variants: ``mpc_lossless`` (priority weights,
-the paper's lossless controller model) and ``mpc_paper`` (the paper's formulation exactly:
-its weights and its lossless model). Each run's time series is
+Runs the variants ``control.factory.REPRODUCTION``: ``baseline`` and ``mpc`` (the default
+MPC: priority weights, the inverter and battery losses in the controller model) plus
+``mpc_lossless`` (priority weights, the paper's lossless controller model) and
+``mpc_paper`` (the paper's formulation exactly: its weights and its lossless model), each
+through :func:`~resilient_hems.studies.scenario.run_scenario`. Each run's time series is
 written as soon as it finishes, so an interrupted reproduction keeps what it computed,
 and a rerun into the same folder reuses finished runs whose configuration matches.
 """
@@ -15,16 +16,14 @@ import json
 import multiprocessing as mp
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import REPRODUCTION, variant_config
 from resilient_hems.exogenous import Exogenous, build_exogenous
-from resilient_hems.metrics import run_metrics
 from resilient_hems.results import (
     inputs_hash,
     write_atomic,
@@ -32,7 +31,8 @@ from resilient_hems.results import (
     write_run_header,
     write_timeseries,
 )
-from resilient_hems.sim.loop import Progress, run_closed_loop
+from resilient_hems.sim.loop import Progress
+from resilient_hems.studies.scenario import run_scenario
 
 PAPER_TABLE = {
     "baseline": {"fridge_violation_h_per_day": 7.1250, "secondary_not_served_pct": 57.0},
@@ -44,45 +44,28 @@ PAPER_SAMPLES_8_DAYS = {"baseline": 342, "mpc": 2}
 """7.125 and 0.0416 h/day are exactly 342 and 2 ten-minute samples over 8 days."""
 
 
-@dataclass(frozen=True)
-class Variant:
-    """A named run: which controller and which controller-section overrides."""
-
-    name: str
-    controller: str
-    overrides: dict[str, Any]
-
-
-VARIANTS = (
-    Variant("baseline", "baseline", {}),
-    Variant("mpc", "mpc", {}),
-    Variant("mpc_lossless", "mpc", {"controller_model": "paper"}),
-    Variant("mpc_paper", "mpc", {"weights": "paper", "controller_model": "paper"}),
-)
-
 ProgressFactory = Callable[[str, int], Progress]
 
 
 def run_variant(
     cfg: ScenarioConfig,
-    variant: Variant,
+    variant: str,
     exo: Exogenous,
     out: Path | None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run one variant (or reuse its finished result in ``out``) and return its metrics."""
-    vcfg = cfg.updated(controller=variant.overrides) if variant.overrides else cfg
-    marker = None if out is None else out / f"metrics_{variant.name}.json"
-    series = None if out is None else out / f"timeseries_{variant.name}.csv"
+    vcfg = variant_config(cfg, variant)
+    marker = None if out is None else out / f"metrics_{variant}.json"
+    series = None if out is None else out / f"timeseries_{variant}.csv"
     if marker is not None and marker.exists() and series is not None and series.exists():
         done = json.loads(marker.read_text())
         if done.get("config_toml") == to_toml(vcfg):
             if progress is not None:
                 progress(exo.n_steps, exo.n_steps)
             return done["metrics"]
-    ts = run_closed_loop(vcfg, make_controller(vcfg, variant.controller), exo, progress)
-    sim = vcfg.simulation
-    metrics = run_metrics(ts, sim.step_s, vcfg.fridge.t_low_c, vcfg.fridge.t_high_c)
+    run = run_scenario(cfg, variant, exogenous=exo, progress=progress)
+    ts, metrics, sim = run.timeseries, run.metrics, vcfg.simulation
     metrics["fridge_violation_h_per_day_over_8_days"] = (
         metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
     )
@@ -94,20 +77,20 @@ def run_variant(
 
 
 def _run_in_worker(
-    cfg: ScenarioConfig, variant: Variant, exo: Exogenous, out: Path, queue: Any
+    cfg: ScenarioConfig, variant: str, exo: Exogenous, out: Path, queue: Any
 ) -> dict[str, Any]:
     every = max(exo.n_steps // 100, 1)
 
     def report(k: int, n: int) -> None:
         if k % every == 0 or k == n:
-            queue.put((variant.name, k))
+            queue.put((variant, k))
 
     return run_variant(cfg, variant, exo, out, report)
 
 
 def _run_parallel(
     cfg: ScenarioConfig,
-    variants: tuple[Variant, ...],
+    variants: tuple[str, ...],
     exo: Exogenous,
     out: Path,
     bars: dict[str, Progress],
@@ -115,7 +98,7 @@ def _run_parallel(
 ) -> dict[str, dict[str, Any]]:
     with mp.Manager() as manager, ProcessPoolExecutor(workers) as pool:
         queue = manager.Queue()
-        futures = {v.name: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
+        futures = {v: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
         pending = set(futures.values())
         while pending:
             _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -129,7 +112,7 @@ def _run_parallel(
 def reproduce(
     cfg: ScenarioConfig,
     out: Path,
-    variants: tuple[Variant, ...] = VARIANTS,
+    variants: tuple[str, ...] = REPRODUCTION,
     progress: ProgressFactory | None = None,
     workers: int = 1,
 ) -> dict[str, Any]:
@@ -139,17 +122,17 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     write_run_header(out, cfg, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
     write_timeseries(out / "inputs.csv", inputs_frame(exo))
-    bars = {} if progress is None else {v.name: progress(v.name, exo.n_steps) for v in variants}
+    bars = {} if progress is None else {v: progress(v, exo.n_steps) for v in variants}
     if workers > 1 and len(variants) > 1:
         results = _run_parallel(cfg, variants, exo, out, bars, workers)
     else:
-        results = {v.name: run_variant(cfg, v, exo, out, bars.get(v.name)) for v in variants}
-    summary: dict[str, Any] = {v.name: results[v.name] for v in variants}
+        results = {v: run_variant(cfg, v, exo, out, bars.get(v)) for v in variants}
+    summary: dict[str, Any] = {v: results[v] for v in variants}
     summary["paper"] = PAPER_TABLE
     write_json(out / "summary.json", summary)
     from resilient_hems.report.figures import reproduction_figures
 
-    reproduction_figures(out, cfg, exo, [v.name for v in variants])
+    reproduction_figures(out, cfg, exo, list(variants))
     write_atomic(out / "table.md", results_table(summary))
     return summary
 
@@ -182,6 +165,6 @@ def results_table(summary: dict[str, Any]) -> str:
             f" | {m['fridge_violation_h_per_day_over_8_days']:.4f}"
             f" | {m['fridge_not_served_h_per_day']:.3f}"
             f" | {m['secondary_not_served_pct']:.2f}{f' ({ps:.2f})' if ps is not None else ''}"
-            f" | {m['fallback_steps']} | {m['solve_time_s']['p95']:.4f} |"
+            f" | {m['fallback_steps']} | {m['solve_time_s_p95']:.4f} |"
         )
     return "\n".join(lines) + "\n"

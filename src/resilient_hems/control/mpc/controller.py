@@ -15,10 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from resilient_hems.control.base import Decision, Forecast, Observation
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, Plan, simulate_model
-from resilient_hems.sim.plant import Command
+from resilient_hems.messages import (
+    Command,
+    Decision,
+    DecisionSource,
+    Forecast,
+    Observation,
+    SolveStatus,
+)
 
 Solve = Callable[[HorizonInputs], Plan]
 
@@ -36,16 +42,17 @@ def gamma_to_command(u_fr: float, u_s: float, gamma: float, fast_factor: float) 
 
 def plan_is_usable(model: ControllerModel, inp: HorizonInputs, plan: Plan) -> bool:
     """Replay the plan's decisions through the controller model and check the hard limits."""
-    if plan.status not in ("optimal", "time_limit") or not np.all(np.isfinite(plan.u_fr)):
+    if not plan.status.has_plan or not np.all(np.isfinite(plan.u_fr)):
         return False
     *_, ok = simulate_model(model, inp, plan.u_fr, plan.u_s, plan.gamma > 1.0)
     return bool(ok[0])
 
 
-def failed_plan(n: int, status: str) -> Plan:
+def failed_plan(n: int, status: SolveStatus, detail: str = "") -> Plan:
     """A plan that carries no decisions, only why there are none."""
     nan = np.full(n, np.nan)
-    return Plan(nan, nan, nan, nan, nan, float("nan"), status=status, gap=float("inf"))
+    return Plan(nan, nan, nan, nan, nan, float("nan"), status=status, gap=float("inf"),
+                status_detail=detail)
 
 
 @dataclass
@@ -78,24 +85,25 @@ class MPCController:
         try:
             plan = self.solve(inp)
         except Exception as err:  # a crashing solver must not leave the house uncontrolled
-            plan = failed_plan(n, f"error: {type(err).__name__}: {err}")
+            plan = failed_plan(n, SolveStatus.ERROR, f"{type(err).__name__}: {err}")
         # the fallback's thermostat follows the fridge either way, so a switch is seamless
         fallback = self.fallback.decide(obs, forecast)
-        common = {"solve_time_s": plan.solve_time_s, "status": plan.status, "gap": plan.gap}
+        common = {"solve_time_s": plan.solve_time_s, "status": plan.status, "gap": plan.gap,
+                  "status_detail": plan.status_detail}
         if plan_is_usable(self.model, inp, plan):
             self.last_plan, self.plan_age = plan, 0
             first = (plan.u_fr[0], plan.u_s[0], plan.gamma[0])
             return Decision(
                 command=gamma_to_command(*first, self.fast_factor),
-                source=self.name,
+                source=DecisionSource.MPC,
                 objective=plan.objective,
                 **common,
             )
         self.plan_age += 1
         shifted = self._shifted_previous(inp)
         if shifted is not None:
-            return Decision(command=shifted, source="previous_plan", **common)
-        return Decision(command=fallback.command, source="fallback", **common)
+            return Decision(command=shifted, source=DecisionSource.PREVIOUS_PLAN, **common)
+        return Decision(command=fallback.command, source=DecisionSource.FALLBACK, **common)
 
     def _shifted_previous(self, inp: HorizonInputs) -> Command | None:
         plan, age = self.last_plan, self.plan_age

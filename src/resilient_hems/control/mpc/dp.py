@@ -114,6 +114,8 @@ from resilient_hems.control.mpc.problem import (
     simulate_model,
 )
 from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
+from resilient_hems.messages import SolveStatus
+from resilient_hems.models.fridge import next_temperature_c
 
 _BIG = 1e30  # value of an infeasible successor (finite, so the arithmetic stays clean)
 _TOL_T = 1e-9  # the tolerances of simulate_model's feasibility test (TOL_E: dpcore)
@@ -189,7 +191,7 @@ def _t_grid(model: ControllerModel, grid: DPGrid, top: float) -> np.ndarray:
 
 def _check(model: ControllerModel, inputs: HorizonInputs) -> None:
     w = model.weights
-    limit = w.battery * model.eta_charge * model.charge_unit_wh
+    limit = w.battery * model.battery.eta_charge * model.battery.charge_limit_wh
     if w.gamma > limit * (1 + 1e-12):
         raise ValueError(
             "solve_dp assumes that storing usable PV is never worse than spilling it, which "
@@ -205,11 +207,12 @@ def _check(model: ControllerModel, inputs: HorizonInputs) -> None:
 
 def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[Action]]:
     """The distinct actions of every stage that pass the step limits on Gamma."""
-    w, n, unit = model.weights, model.n, model.charge_unit_wh
+    w, n, unit = model.weights, model.n, model.battery.charge_limit_wh
     normal = min(1.0, model.gamma_max) * unit
     fast_cap = model.gamma_max * unit
-    eta_c, eta_d, eta_inv = model.eta_charge, model.eta_discharge, model.eta_inverter
-    g_min, dis_max = model.gamma_min - _TOL_G, model.discharge_max_wh + TOL_E
+    b, eta_inv = model.battery, model.eta_inverter
+    eta_c, eta_d = b.eta_charge, b.eta_discharge
+    g_min, dis_max = model.gamma_min - _TOL_G, model.battery.discharge_limit_wh + TOL_E
     pv_all = np.asarray(inputs.pv_wh, dtype=float)[:n].tolist()
     sec_all = np.asarray(inputs.secondary_wh, dtype=float)[:n].tolist()
     out = []
@@ -219,7 +222,7 @@ def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[Action]
         acts = []
         for u_fr in (0, 1):
             for u_s in (0, 1) if sec > 0 else (0,):
-                load = u_fr * model.fridge_energy_wh + u_s * sec
+                load = u_fr * model.fridge.energy_on_wh + u_s * sec
                 net = pv - load / eta_inv
                 if net < 0:
                     gamma = net / unit
@@ -270,16 +273,14 @@ class _EWindows:
 def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
             acts: list[list[Action]]) -> _Stages:
     n, w = model.n, model.weights
-    a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
     t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
     sec_on = np.asarray(inputs.secondary_wh, dtype=float)[:n] > 0
     t0 = float(inputs.t_fr0_c)
     dt = np.dtype(grid.dtype)
     tg = _t_grid(model, grid, max(t0, float(t_house.max())))
     nt = len(tg)
-    tp = a_f * tg[None, None, :] + (b_on * np.arange(2.0))[None, :, None] + (
-        d_f * t_house
-    )[:, None, None]
+    tp = next_temperature_c(tg[None, None, :], np.arange(2.0)[None, :, None],
+                            t_house[:, None, None], model.fridge)
     pos = np.clip(tp, tg[0], tg[-1])
     t_idx = np.clip(np.searchsorted(tg, pos, side="right") - 1, 0, nt - 2)
     t_wt = ((pos - tg[t_idx]) / (tg[t_idx + 1] - tg[t_idx])).astype(dt)
@@ -307,7 +308,7 @@ def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
 
 
 def _full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> _EWindows:
-    span = model.e_hi_wh - model.e_lo_wh
+    span = model.battery.e_hi_wh - model.battery.e_lo_wh
     cells = max(1, min(math.ceil(span / step_wh - 1e-9), max_cells))
     n1 = model.n + 1
     return _EWindows(span / cells, cells, np.zeros(n1, dtype=int), np.full(n1, cells))
@@ -316,10 +317,10 @@ def _full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> _EW
 def _tube_windows(model: ControllerModel, step_wh: float, half_wh: float,
                   e_path: np.ndarray) -> _EWindows:
     """Columns within +- half_wh of the battery path (E(0), E(1), ..., E(N))."""
-    span = model.e_hi_wh - model.e_lo_wh
+    span = model.battery.e_hi_wh - model.battery.e_lo_wh
     cells = max(1, math.ceil(span / step_wh - 1e-9))
     he = span / cells
-    x = (np.asarray(e_path, dtype=float) - model.e_lo_wh) / he
+    x = (np.asarray(e_path, dtype=float) - model.battery.e_lo_wh) / he
     lo = np.clip(np.floor(x - half_wh / he), 0, cells - 1).astype(int)
     hi = np.clip(np.ceil(x + half_wh / he), lo + 1, cells).astype(int)
     return _EWindows(he, cells, lo, hi)
@@ -331,8 +332,9 @@ def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
     model, n, dt = st.model, st.model.n, st.dtype
     w = model.weights
     he, m_e, lo, hi = ew.step_wh, ew.cells, ew.lo, ew.hi
-    e_nodes = model.e_lo_wh + he * np.arange(m_e + 1)
-    gamma_clip = (model.e_hi_wh - e_nodes) / (model.eta_charge * model.charge_unit_wh)
+    b = model.battery
+    e_nodes = b.e_lo_wh + he * np.arange(m_e + 1)
+    gamma_clip = (b.e_hi_wh - e_nodes) / (b.eta_charge * b.charge_limit_wh)
     clip_base = w.gamma * gamma_clip + w.fast * np.maximum(gamma_clip - 1.0, 0.0)
 
     def e_term(k: int) -> np.ndarray:
@@ -414,23 +416,21 @@ def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
     """Decisions from the measured state: at each step the action minimising stage cost +
     interpolated S_{k+1} at the exact successor."""
     model, inputs, n = st.model, st.inputs, st.model.n
-    a_f, b_on, d_f = model.fridge_a, model.fridge_b_on_c, model.fridge_d
-    e_lo, e_hi, t_lo = model.e_lo_wh, model.e_hi_wh, model.t_lo_c
-    eta_c, eta_d, unit = model.eta_charge, model.eta_discharge, model.charge_unit_wh
+    fr, e_lo, t_lo = model.fridge, model.battery.e_lo_wh, model.t_lo_c
+    unit = model.battery.charge_limit_wh
     tgl = st.tg.tolist()
     u_fr = np.zeros(n)
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     feasible = True
     t_cur, e_cur = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
-    e_fr = model.fridge_energy_wh
-    pv_l = np.asarray(inputs.pv_wh, dtype=float)[:n].tolist()
-    sec_l = np.asarray(inputs.secondary_wh, dtype=float)[:n].tolist()
     th_l = np.asarray(inputs.t_house_c, dtype=float)[:n].tolist()
+    idle = _idle_actions(model, inputs)
     for k in range(n):
         sn = stored[k + 1]
         r0n, r1n = st.rows[k + 1]
-        t_next = (a_f * t_cur + d_f * th_l[k], a_f * t_cur + b_on + d_f * th_l[k])
+        t_next = (next_temperature_c(t_cur, 0, th_l[k], fr),
+                  next_temperature_c(t_cur, 1, th_l[k], fr))
         t_pos = [_locate_t(tgl, tn, r0n, r1n) for tn in t_next]
         best_key = None
         choice = None
@@ -444,20 +444,22 @@ def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
                 best_key, choice = key, a
         if choice is None:  # no action passes the step limits on Gamma / discharge
             feasible = False
-            u_k, us_k, fast_k = 0, 0, False
+            choice = idle[k]
         else:
             feasible &= not best_key[0]
-            u_k, us_k, fast_k = choice[0], choice[1], choice[2]
-        u_fr[k], u_s[k], fast[k] = u_k, us_k, fast_k
-        # advance exactly as simulate_model does
-        net = pv_l[k] - (u_k * e_fr + us_k * sec_l[k]) / model.eta_inverter
-        if net >= 0:
-            cap = (model.gamma_max if fast_k else min(1.0, model.gamma_max)) * unit
-            e_cur = e_cur + eta_c * min(net, cap, max(e_hi - e_cur, 0.0) / eta_c)
-        else:
-            e_cur = e_cur + net / eta_d
-        t_cur = t_next[u_k]
+        u_fr[k], u_s[k], fast[k] = choice[0], choice[1], choice[2]
+        e_cur = successor(model, choice, e_cur, k)[0]
+        t_cur = t_next[choice[0]]
     return u_fr, u_s, fast, feasible
+
+
+def _idle_actions(model: ControllerModel, inputs: HorizonInputs) -> list[Action]:
+    """Per step, the action with both loads off in normal mode (whether or not it passes
+    the step limits): what the forward pass takes where no action does."""
+    unit = model.battery.charge_limit_wh
+    normal = min(1.0, model.gamma_max) * unit
+    pv = np.asarray(inputs.pv_wh, dtype=float)[:model.n].tolist()
+    return [(0, 0, False, g, normal, 0.0, 0.0) for g in pv]
 
 
 @dataclass
@@ -477,19 +479,19 @@ def _run_pass(st: _Stages, ew: _EWindows) -> _Pass:
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
     v0 = _interp(stored[0], _locate_t(st.tg.tolist(), t0, r0, r1),
-                 (e0 - model.e_lo_wh) / ew.step_wh - ew.lo[0])
+                 (e0 - model.battery.e_lo_wh) / ew.step_wh - ew.lo[0])
     v0 += model.weights.battery * e0 + float(sum(st.offsets))
     plan = Plan(
         u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
         objective=objective(model, u_s, gamma, t_fr, e_bat),
-        status="optimal" if feasible and bool(ok.all()) else "infeasible",
+        status=SolveStatus.OPTIMAL if feasible and bool(ok.all()) else SolveStatus.INFEASIBLE,
         gap=0.0,
     )
     return _Pass(plan, v0, sum(int(s.size) for s in stored), *stored[0].shape)
 
 
 def _rank(p: _Pass) -> tuple[bool, float]:
-    return (p.plan.status != "optimal", p.plan.objective)
+    return (p.plan.status is not SolveStatus.OPTIMAL, p.plan.objective)
 
 
 def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGrid(),
@@ -558,7 +560,7 @@ def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
     """``plan`` with its secondary schedule and charge modes re-solved on ``refine``'s
     battery grid and its compressor schedule kept (see ``refine``); None if that is not
     strictly better in exact J or ``plan`` is not feasible."""
-    if plan.status != "optimal":
+    if plan.status is not SolveStatus.OPTIMAL:
         return None
     if acts is None:
         _check(model, inputs)
@@ -585,7 +587,7 @@ def _battery_path(inputs: HorizonInputs, plan: Plan) -> np.ndarray:
 
 def _binds(model: ControllerModel, windows: _EWindows, path: np.ndarray) -> bool:
     """Whether the path comes within two cells of a tube edge that is not a battery limit."""
-    x = (path - model.e_lo_wh) / windows.step_wh
+    x = (path - model.battery.e_lo_wh) / windows.step_wh
     lo, hi = windows.lo, windows.hi
     low = (lo > 0) & (x < lo + 2.0)
     high = (hi < windows.cells) & (x > hi - 2.0)
@@ -610,7 +612,7 @@ class WarmDP:
 
     def __call__(self, inputs: HorizonInputs) -> Plan:
         plan = solve_dp(self.model, inputs, self.grid, self._guide(inputs))
-        self._last = plan if plan.status == "optimal" else None
+        self._last = plan if plan.status is SolveStatus.OPTIMAL else None
         return plan
 
     def cold(self, inputs: HorizonInputs) -> Plan:
@@ -626,7 +628,7 @@ class WarmDP:
                 float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
             return None
         ahead = np.append(last.e_bat_wh[1:], last.e_bat_wh[-1]) + offset
-        return np.concatenate(([e0], np.clip(ahead, m.e_lo_wh, m.e_hi_wh)))
+        return np.concatenate(([e0], np.clip(ahead, m.battery.e_lo_wh, m.battery.e_hi_wh)))
 
 
 def _locate_t(tgl: list[float], t: float, r0: int, r1: int) -> tuple[int, float]:

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass
 
 from resilient_hems.control.mpc.problem import ControllerModel
+from resilient_hems.models.battery import bus_step_wh
 
 TOL_E = 1e-9  # simulate_model's tolerance on e_lo
 
@@ -23,17 +24,16 @@ def successor(model: ControllerModel, a: Action, e_wh: float, k: int
     """(E', cost, shortfall) of action ``a`` at step k from battery energy ``e_wh``, as
     ``simulate_model`` steps it: a charge clipped at e_hi has its Gamma terms recomputed;
     shortfall is how far a discharge lands below e_lo (beyond the tolerance) [Wh]."""
-    w = model.weights
+    w, b = model.weights, model.battery
     net, cap, cost = a[3], a[4], a[6]
+    e_next, charge = bus_step_wh(e_wh, net, cap, b)
     if net >= 0:
-        charge = min(net, cap, max(model.e_hi_wh - e_wh, 0.0) / model.eta_charge)
         if charge < min(net, cap):
-            gamma = charge / model.charge_unit_wh
+            gamma = charge / b.charge_limit_wh
             cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
                     - w.secondary * (model.n - k) * a[1])
-        return e_wh + model.eta_charge * charge, cost, 0.0
-    e_next = e_wh + net / model.eta_discharge
-    return e_next, cost, max(model.e_lo_wh - TOL_E - e_next, 0.0)
+        return e_next, cost, 0.0
+    return e_next, cost, max(b.e_lo_wh - TOL_E - e_next, 0.0)
 
 
 @dataclass(frozen=True)

@@ -29,17 +29,18 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
+from resilient_hems.messages import SolveStatus
 
 
 def solve_hybrid(model: ControllerModel, milp: MILPSolver, inputs: HorizonInputs) -> Plan:
     """DP plan -> MIP start -> HiGHS; returns the better of the two with HiGHS's gap."""
     t0 = time.perf_counter()
     start = solve_dp(model, inputs)
-    plan = milp.solve(inputs, start=start if start.status == "optimal" else None)
+    plan = milp.solve(inputs, start=start if start.status is SolveStatus.OPTIMAL else None)
     if np.all(np.isfinite(plan.u_fr)):
         plan = _polished(model, inputs, plan)
     if not plan.objective <= start.objective:
-        plan = start if start.status == "optimal" else plan
+        plan = start if start.status is SolveStatus.OPTIMAL else plan
     plan.info["dp_objective"] = start.objective
     plan.info["dp_time_s"] = start.solve_time_s
     plan.solve_time_s = time.perf_counter() - t0

@@ -28,6 +28,7 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
+from resilient_hems.messages import SolveStatus
 
 # column layout of one step's block
 U_FR, U_S, G_PLUS, G_MINUS, PV, ZETA, T_FR, E_BAT, FAST = range(9)
@@ -37,6 +38,7 @@ R_FRIDGE, R_BATTERY, R_ENERGY, R_BAND, R_FAST = range(5)
 N_ROWS = 5
 
 INF = highspy.kHighsInf
+FEASIBLE = highspy.SolutionStatus.kSolutionStatusFeasible
 
 
 @dataclass(frozen=True)
@@ -94,7 +96,7 @@ class MILPSolver:
     def _build(self) -> None:
         m = self.model
         n = m.n
-        unit = m.charge_unit_wh
+        unit = m.battery.charge_limit_wh
         tw = m.time_weights
         w = m.weights
         cost = np.zeros(n * N_COLS)
@@ -120,26 +122,26 @@ class MILPSolver:
             upper[c + U_FR] = 1.0
             upper[c + U_S] = 1.0
             upper[c + G_PLUS] = m.gamma_max
-            upper[c + G_MINUS] = min(-m.gamma_min, m.discharge_max_wh / unit)
+            upper[c + G_MINUS] = min(-m.gamma_min, m.battery.discharge_limit_wh / unit)
             upper[c + PV] = 0.0
             upper[c + ZETA] = INF
             lower[c + T_FR] = m.t_lo_c
             upper[c + T_FR] = INF
-            lower[c + E_BAT] = m.e_lo_wh
-            upper[c + E_BAT] = m.e_hi_wh
+            lower[c + E_BAT] = m.battery.e_lo_wh
+            upper[c + E_BAT] = m.battery.e_hi_wh
             upper[c + FAST] = INF
             # fridge: T(k+1) - a T(k) - b u_fr(k) = d T_house(k)  (+ a T0 at k = 0)
             put(k, R_FRIDGE, k, T_FR, 1.0)
-            put(k, R_FRIDGE, k, U_FR, -m.fridge_b_on_c)
+            put(k, R_FRIDGE, k, U_FR, -m.fridge.b_on_c)
             # battery: E(k+1) - E(k) - eta_c E_c Gamma+ + E_c/eta_dc Gamma- = 0  (E0 at k = 0)
             put(k, R_BATTERY, k, E_BAT, 1.0)
-            put(k, R_BATTERY, k, G_PLUS, -m.eta_charge * unit)
-            put(k, R_BATTERY, k, G_MINUS, unit / m.eta_discharge)
+            put(k, R_BATTERY, k, G_PLUS, -m.battery.eta_charge * unit)
+            put(k, R_BATTERY, k, G_MINUS, unit / m.battery.eta_discharge)
             if k > 0:
-                put(k, R_FRIDGE, k - 1, T_FR, -m.fridge_a)
+                put(k, R_FRIDGE, k - 1, T_FR, -m.fridge.a)
                 put(k, R_BATTERY, k - 1, E_BAT, -1.0)
             # energy: (E_fr u_fr + E_s u_s)/eta_inv + E_c Gamma+ - E_c Gamma- - g = 0
-            put(k, R_ENERGY, k, U_FR, m.fridge_energy_wh / m.eta_inverter)
+            put(k, R_ENERGY, k, U_FR, m.fridge.energy_on_wh / m.eta_inverter)
             put(k, R_ENERGY, k, U_S, 1.0)  # set per step to E_s(k)/eta_inv
             put(k, R_ENERGY, k, G_PLUS, unit)
             put(k, R_ENERGY, k, G_MINUS, -unit)
@@ -186,8 +188,8 @@ class MILPSolver:
         idx = np.arange(n * N_COLS, dtype=np.int32)
         h.changeColsBounds(n * N_COLS, idx, self._lower, upper)
         lo, hi = self._row_lo.copy(), self._row_hi.copy()
-        fridge_rhs = m.fridge_d * inp.t_house_c
-        fridge_rhs[0] += m.fridge_a * inp.t_fr0_c
+        fridge_rhs = m.fridge.d * inp.t_house_c
+        fridge_rhs[0] += m.fridge.a * inp.t_fr0_c
         lo[R_FRIDGE::N_ROWS] = hi[R_FRIDGE::N_ROWS] = fridge_rhs
         battery_rhs = np.zeros(n)
         battery_rhs[0] = inp.e_bat0_wh
@@ -209,15 +211,11 @@ class MILPSolver:
         status = h.getModelStatus()
         info = h.getInfo()
         elapsed = time.perf_counter() - t0
-        has_incumbent = info.primal_solution_status == 2  # kSolutionStatusFeasible
-        label = {
-            highspy.HighsModelStatus.kOptimal: "optimal",
-            highspy.HighsModelStatus.kTimeLimit: "time_limit",
-            highspy.HighsModelStatus.kInfeasible: "infeasible",
-        }.get(status, h.modelStatusToString(status))
+        has_incumbent = info.primal_solution_status == FEASIBLE
+        label = highs_status(h, status)
         if not has_incumbent:
-            return _empty_plan(self.model.n, label if label != "optimal" else "no_solution",
-                               elapsed)
+            return _empty_plan(self.model.n, label if label is not SolveStatus.OPTIMAL
+                               else SolveStatus.NO_SOLUTION, elapsed, h.modelStatusToString(status))
         x = np.asarray(h.getSolution().col_value).reshape(self.model.n, N_COLS)
         u_fr = np.round(x[:, U_FR])
         u_s = np.round(x[:, U_S])
@@ -230,6 +228,7 @@ class MILPSolver:
             e_bat_wh=x[:, E_BAT],
             objective=objective(self.model, u_s, gamma, x[:, T_FR], x[:, E_BAT]),
             status=label,
+            status_detail=h.modelStatusToString(status) if label is SolveStatus.OTHER else "",
             gap=float(info.mip_gap),
             solve_time_s=elapsed,
             info={
@@ -250,8 +249,8 @@ class MILPSolver:
         x[:, U_S] = start.u_s
         x[:, G_PLUS] = np.maximum(gamma, 0.0)
         x[:, G_MINUS] = np.maximum(-gamma, 0.0)
-        load = (start.u_fr * m.fridge_energy_wh + start.u_s * inp.secondary_wh) / m.eta_inverter
-        x[:, PV] = load + m.charge_unit_wh * gamma
+        load = (start.u_fr * m.fridge.energy_on_wh + start.u_s * inp.secondary_wh) / m.eta_inverter
+        x[:, PV] = load + m.battery.charge_limit_wh * gamma
         x[:, ZETA] = np.maximum(t - m.t_hi_c, 0.0)
         x[:, T_FR] = t
         x[:, E_BAT] = e
@@ -262,7 +261,18 @@ class MILPSolver:
         self.highs.setSolution(sol)
 
 
-def _empty_plan(n: int, status: str, elapsed: float) -> Plan:
+def highs_status(h: highspy.Highs, status: highspy.HighsModelStatus) -> SolveStatus:
+    """HiGHS's model status in the loop's terms (anything else is OTHER, HiGHS's words kept
+    as the plan's detail)."""
+    return {
+        highspy.HighsModelStatus.kOptimal: SolveStatus.OPTIMAL,
+        highspy.HighsModelStatus.kTimeLimit: SolveStatus.TIME_LIMIT,
+        highspy.HighsModelStatus.kInfeasible: SolveStatus.INFEASIBLE,
+    }.get(status, SolveStatus.OTHER)
+
+
+def _empty_plan(n: int, status: SolveStatus, elapsed: float, highs_text: str) -> Plan:
     nan = np.full(n, np.nan)
     return Plan(nan, nan, nan, nan, nan, float("nan"), status=status, gap=float("inf"),
-                solve_time_s=elapsed)
+                solve_time_s=elapsed,
+                status_detail=highs_text if status is SolveStatus.OTHER else "")

@@ -22,7 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.models.fridge import fridge_dynamics
+from resilient_hems.messages import SolveStatus
+from resilient_hems.models.battery import BatteryParams, battery_params, bus_step_wh, lossless
+from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics, next_temperature_c
 
 
 @dataclass(frozen=True)
@@ -57,24 +59,18 @@ WEIGHTS = {"paper": PAPER, "priority": PRIORITY}
 
 @dataclass(frozen=True)
 class ControllerModel:
-    """The controller's model of the house: constant over a run.
+    """The controller's model of the house: constant over a run. Its fridge and battery are
+    the same parameter objects as the plant's (``models``), stepped by the same functions.
 
     ``paper``: eq. (9) with eta_con = 1 and no inverter loss (as printed);
     ``loss_aware``: the plant's eta_c, eta_dc and eta_inv, and its discharge limit.
+    ``battery.charge_limit_wh`` is E_c, the energy of Gamma = 1 [Wh].
     """
 
     n: int
-    fridge_a: float
-    fridge_b_on_c: float
-    fridge_d: float
-    fridge_energy_wh: float
-    charge_unit_wh: float  # E_c: energy of Gamma = 1 [Wh]
-    eta_charge: float
-    eta_discharge: float
+    fridge: FridgeDynamics
+    battery: BatteryParams
     eta_inverter: float
-    discharge_max_wh: float  # battery output cap per step [Wh]
-    e_lo_wh: float
-    e_hi_wh: float
     t_lo_c: float
     t_hi_c: float
     gamma_min: float
@@ -89,23 +85,16 @@ class ControllerModel:
 
 def controller_model(cfg: ScenarioConfig) -> ControllerModel:
     """The controller model a scenario asks for (``controller.controller_model``)."""
-    c, b, step = cfg.controller, cfg.battery, cfg.simulation.step_s
-    dyn = fridge_dynamics(cfg.fridge, step)
-    unit = b.charge_wh_per_step(step)
+    c, step = cfg.controller, cfg.simulation.step_s
+    battery = battery_params(cfg.battery, step)
     exact = c.controller_model == "paper"
+    if exact:
+        battery = lossless(battery, -c.gamma_min * battery.charge_limit_wh)
     return ControllerModel(
         n=c.horizon_steps,
-        fridge_a=dyn.a,
-        fridge_b_on_c=dyn.b_on_c,
-        fridge_d=dyn.d,
-        fridge_energy_wh=dyn.energy_on_wh,
-        charge_unit_wh=unit,
-        eta_charge=1.0 if exact else b.eta_charge,
-        eta_discharge=1.0 if exact else b.eta_discharge,
+        fridge=fridge_dynamics(cfg.fridge, step),
+        battery=battery,
         eta_inverter=1.0 if exact else cfg.inverter.efficiency,
-        discharge_max_wh=-c.gamma_min * unit if exact else b.discharge_wh_per_step(step),
-        e_lo_wh=b.min_energy_wh,
-        e_hi_wh=b.capacity_wh,
         t_lo_c=cfg.fridge.t_low_c,
         t_hi_c=cfg.fridge.t_high_c,
         gamma_min=c.gamma_min,
@@ -135,10 +124,11 @@ class Plan:
     t_fr_c: np.ndarray
     e_bat_wh: np.ndarray
     objective: float
-    status: str = "optimal"
+    status: SolveStatus = SolveStatus.OPTIMAL
     gap: float = 0.0
     solve_time_s: float = 0.0
     info: dict[str, float] = field(default_factory=dict)
+    status_detail: str = ""  # the exception of an ERROR, the solver's words for OTHER
 
 
 def simulate_model(
@@ -159,28 +149,24 @@ def simulate_model(
     e = np.empty(n)
     ok = np.empty(n, dtype=bool)
     t_prev, e_prev = inputs.t_fr0_c, inputs.e_bat0_wh
-    unit = model.charge_unit_wh
+    b, fr = model.battery, model.fridge
+    unit = b.charge_limit_wh
     for k in range(n):
-        load = (u_fr[k] * model.fridge_energy_wh + u_s[k] * inputs.secondary_wh[k])
+        load = (u_fr[k] * fr.energy_on_wh + u_s[k] * inputs.secondary_wh[k])
         net = inputs.pv_wh[k] - load / model.eta_inverter
+        cap = (model.gamma_max if fast[k] else min(1.0, model.gamma_max)) * unit
+        e_prev, charge = bus_step_wh(e_prev, net, cap, b)
         if net >= 0:
-            cap = (model.gamma_max if fast[k] else min(1.0, model.gamma_max)) * unit
-            head = max(model.e_hi_wh - e_prev, 0.0) / model.eta_charge
-            charge = min(net, cap, head)
             gamma[k] = charge / unit
-            e_prev = e_prev + model.eta_charge * charge
             ok[k] = True
         else:
             gamma[k] = net / unit
-            e_prev = e_prev + net / model.eta_discharge
             ok[k] = (
-                e_prev >= model.e_lo_wh - 1e-9
+                e_prev >= b.e_lo_wh - 1e-9
                 and gamma[k] >= model.gamma_min - 1e-12
-                and -net <= model.discharge_max_wh + 1e-9
+                and -net <= b.discharge_limit_wh + 1e-9
             )
-        t_prev = model.fridge_a * t_prev + model.fridge_b_on_c * u_fr[k] + model.fridge_d * (
-            inputs.t_house_c[k]
-        )
+        t_prev = next_temperature_c(t_prev, u_fr[k], inputs.t_house_c[k], fr)
         ok[k] &= t_prev >= model.t_lo_c - 1e-9
         t[k], e[k] = t_prev, e_prev
     return gamma, t, e, ok

@@ -35,6 +35,7 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
+from resilient_hems.messages import SolveStatus
 
 _BIG = 1e30
 _SNAP = 1e-9  # shifts this close to a whole number of cells are taken as whole
@@ -79,7 +80,7 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
     if not value < plan.objective - 1e-9 * max(1.0, abs(plan.objective)):
         return None
     return Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
-                t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status="optimal")
+                t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status=SolveStatus.OPTIMAL)
 
 
 def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
@@ -87,11 +88,11 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
     """V_k on every stage's window: the cost of steps k..N-1 from E (exact stage costs,
     value at the successor interpolated); cells outside a window are infeasible."""
     n, w = model.n, model.weights
-    unit, eta_c = model.charge_unit_wh, model.eta_charge
-    nodes = model.e_lo_wh + he * np.arange(cells + 1)
-    gamma_clip = (model.e_hi_wh - nodes) / (eta_c * unit)
+    unit, eta_c = model.battery.charge_limit_wh, model.battery.eta_charge
+    nodes = model.battery.e_lo_wh + he * np.arange(cells + 1)
+    gamma_clip = (model.battery.e_hi_wh - nodes) / (eta_c * unit)
     clip_base = (w.gamma * gamma_clip + w.fast * np.maximum(gamma_clip - 1.0, 0.0)
-                 - w.battery * (model.e_hi_wh - nodes))
+                 - w.battery * (model.battery.e_hi_wh - nodes))
     values: list[np.ndarray] = [np.empty(0)] * (n + 1)
     values[n] = np.zeros(hi[n] - lo[n] + 1)
     for k in range(n - 1, -1, -1):
@@ -129,7 +130,7 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
 def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Action]],
              values: list[np.ndarray], lo: np.ndarray, he: float
              ) -> tuple[np.ndarray | None, np.ndarray]:
-    n, w, e_lo = model.n, model.weights, model.e_lo_wh
+    n, w, e_lo = model.n, model.weights, model.battery.e_lo_wh
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     e_cur = float(inputs.e_bat0_wh)

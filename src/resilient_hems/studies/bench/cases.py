@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import SolveFactory, make_controller, variant
 from resilient_hems.control.mpc.dp import DPGrid, solve_dp
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import (
@@ -31,20 +31,12 @@ from resilient_hems.control.mpc.problem import (
     simulate_model,
 )
 from resilient_hems.exogenous import Exogenous, build_exogenous
+from resilient_hems.messages import SolveStatus
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import Progress, run_closed_loop
 from resilient_hems.studies.bench.environment import peak_rss_mb, quiet_stdout
 from resilient_hems.studies.bench.options import SHIPPED_GRID
 from resilient_hems.studies.bench.records import percentile, replay
-
-
-def mpc_of(controller: Any) -> Any:
-    """The MPC inside a controller (unwrapping supervisors): the object with ``solve``."""
-    while not hasattr(controller, "solve") and hasattr(controller, "inner"):
-        controller = controller.inner
-    if not hasattr(controller, "solve"):
-        raise TypeError(f"{type(controller).__name__} has no MPC solve")
-    return controller
 
 
 @dataclass(frozen=True)
@@ -76,7 +68,7 @@ class ReferenceSolve:
                 self.milp = MILPSolver(m, MILPOptions(mip_rel_gap=st.mip_rel_gap,
                                                       time_limit_s=st.time_limit_s,
                                                       threads=st.threads))
-        hp = self.milp.solve(inp, start=dp_plan if dp_plan.status == "optimal" else None)
+        hp = self.milp.solve(inp, start=dp_plan if dp_plan.status is SolveStatus.OPTIMAL else None)
         best: tuple[float, str, Plan] | None = None
         for label, plan in (("dp_fine", dp_plan), ("milp", hp)):
             if not np.all(np.isfinite(plan.u_fr)):
@@ -95,7 +87,8 @@ class ReferenceSolve:
         gap = (j - bound) / max(abs(bound), 1e-9) if math.isfinite(bound) else float("inf")
         return Plan(
             u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t, e_bat_wh=e, objective=j,
-            status="optimal" if gap <= st.mip_rel_gap * (1 + 1e-9) else "time_limit",
+            status=(SolveStatus.OPTIMAL if gap <= st.mip_rel_gap * (1 + 1e-9)
+                    else SolveStatus.TIME_LIMIT),
             gap=max(gap, 0.0), solve_time_s=time.perf_counter() - t0,
             info={"dual_bound": bound, "from_milp": float(label == "milp"),
                   "dp_fine_objective": dp_plan.objective},
@@ -108,7 +101,7 @@ class CaseSpec:
 
     name: str
     cfg: ScenarioConfig
-    controller: str  # 'mpc' or 'baseline'
+    controller: str  # a variant of control.factory.VARIANTS
     grid: DPGrid | None = None  # replaces the MPC's solve by solve_dp on this grid
     reference: ReferenceSettings | None = None  # with grid: the reference solve below
 
@@ -121,19 +114,23 @@ def run_case(spec: CaseSpec, progress: Progress | None = None,
         exo = build_exogenous(spec.cfg)
     inputs_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    controller = make_controller(spec.cfg, spec.controller)
-    if spec.grid is not None:
-        mpc = mpc_of(controller)
-        if spec.reference is not None:
-            mpc.solve = ReferenceSolve(mpc.model, spec.grid, spec.reference)
-        else:
-            mpc.solve = partial(solve_dp, mpc.model, grid=spec.grid)
+    controller = make_controller(spec.cfg, spec.controller, _solve_factory(spec))
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     ts = run_closed_loop(spec.cfg, controller, exo, progress)
     loop_s = time.perf_counter() - t0
     return {"ts": ts, "inputs_s": inputs_s, "build_s": build_s, "loop_s": loop_s,
             "peak_rss_mb": peak_rss_mb()}
+
+
+def _solve_factory(spec: CaseSpec) -> SolveFactory | None:
+    """The case's replacement of the MPC's solver (its grid, or the reference solve)."""
+    grid, reference = spec.grid, spec.reference
+    if grid is None:
+        return None
+    if reference is not None:
+        return lambda model: ReferenceSolve(model, grid, reference)
+    return lambda model: partial(solve_dp, model, grid=grid)
 
 
 _PROGRESS = "@@hems-bench-progress "
@@ -166,7 +163,7 @@ def run_case_isolated(spec: CaseSpec, progress: Progress | None = None) -> dict[
         spec_path, out_path = Path(tmp) / "spec.pkl", Path(tmp) / "result.pkl"
         # the scenario goes as plain data and is validated again in the child
         payload = {"name": spec.name, "cfg": spec.cfg.model_dump(mode="json"),
-                   "controller": spec.controller, "grid": spec.grid,
+                   "controller": variant(spec.controller).kind, "grid": spec.grid,
                    "reference": spec.reference}
         spec_path.write_bytes(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
         cmd = [sys.executable, "-m", "resilient_hems.studies.bench.cases", str(spec_path),
@@ -193,8 +190,12 @@ def run_case_isolated(spec: CaseSpec, progress: Progress | None = None) -> dict[
         return pickle.loads(out_path.read_bytes())
 
 
+def _is_mpc(spec: CaseSpec) -> bool:
+    return variant(spec.controller).kind == "mpc"
+
+
 def solver_label(spec: CaseSpec) -> str:
-    if spec.controller != "mpc":
+    if not _is_mpc(spec):
         return "rules"
     if spec.grid is not None:
         label = grid_label(spec.grid)
@@ -225,14 +226,14 @@ def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
     times = ts.loc[solved, "solve_time_s"].to_numpy(dtype=float)
     gaps = ts.loc[(src == "mpc").to_numpy(), "solve_gap"].to_numpy(dtype=float)
     solver = solver_label(spec)
-    proven = spec.controller == "mpc" and (
+    proven = _is_mpc(spec) and (
         spec.reference is not None if spec.grid is not None else cfg.controller.solver != "dp")
     return {
         "name": spec.name,
         "days": cfg.simulation.days,
         "steps": len(ts),
-        "controller": spec.controller,
-        "weights": cfg.controller.weights if spec.controller == "mpc" else None,
+        "controller": variant(spec.controller).kind,
+        "weights": cfg.controller.weights if _is_mpc(spec) else None,
         "solver": solver,
         "inputs_s": run["inputs_s"],
         "build_s": run["build_s"],
@@ -249,7 +250,7 @@ def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
         "median_gap": float(np.median(gaps)) if gaps.size and proven else None,
         "max_gap": float(gaps.max()) if gaps.size and proven else None,
         "gap_basis": "solver (proven)" if proven else (
-            "not proven by the solver" if spec.controller == "mpc" else "n/a"),
+            "not proven by the solver" if _is_mpc(spec) else "n/a"),
         "n_time_limit": m["time_limit_steps"],
         # every step not commanded by a fresh plan: the baseline rule or an older plan
         "n_fallbacks": sum(int(m.get(k, 0)) for k in ("fallback_steps", "previous_plan_steps",

@@ -19,9 +19,8 @@ EXTRA_CASES = ("mpc_hybrid",)
 
 KNOWN_CASES = CASES + EXTRA_CASES
 
-MPC_CASES = {"mpc": {}, "mpc_paper": {"weights": "paper", "controller_model": "paper"},
-             "mpc_hybrid": {"solver": "hybrid"}}
-"""The closed-loop MPC cases and their ``controller`` overrides."""
+MPC_CASES = ("mpc", "mpc_paper", "mpc_hybrid")
+"""The closed-loop MPC cases: variants of ``control.factory.VARIANTS``."""
 
 COMPARED = ("mpc", "mpc_paper")
 """The MPC cases whose sampled horizons are solved by (b), (c) and the HiGHS reference."""

@@ -13,10 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from resilient_hems.control.mpc.milp import FEASIBLE, highs_status
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
 )
+from resilient_hems.messages import SolveStatus
 from resilient_hems.studies.bench.environment import quiet_stdout
 from resilient_hems.studies.bench.records import SolveRecord, replay
 
@@ -39,14 +41,15 @@ def build_pulp_milp(model: ControllerModel, inp: HorizonInputs) -> PulpMILP:
     (u_fr, u_s binary; Gamma+, Gamma-, g, zeta, T, E, f), constraints and objective."""
     import pulp
 
-    n, unit, w, tw = model.n, model.charge_unit_wh, model.weights, model.time_weights
+    n, unit, w, tw = model.n, model.battery.charge_limit_wh, model.weights, model.time_weights
+    bat = model.battery
     prob = pulp.LpProblem("hems_mpc", pulp.LpMinimize)
     # PuLP >= 3.3 attaches variables to the problem (direct LpVariable is deprecated)
     var = getattr(prob, "add_variable", pulp.LpVariable)
     pv = np.asarray(inp.pv_wh, dtype=float)[:n]
     sec = np.asarray(inp.secondary_wh, dtype=float)[:n]
     th = np.asarray(inp.t_house_c, dtype=float)[:n]
-    g_minus_max = min(-model.gamma_min, model.discharge_max_wh / unit)
+    g_minus_max = min(-model.gamma_min, model.battery.discharge_limit_wh / unit)
     u_fr = [var(f"u_fr_{k}", 0, 1, cat=pulp.LpInteger) for k in range(n)]
     u_s = [var(f"u_s_{k}", 0, 1 if sec[k] > 0 else 0, cat=pulp.LpInteger) for k in range(n)]
     gp = [var(f"gp_{k}", 0, model.gamma_max) for k in range(n)]
@@ -54,7 +57,7 @@ def build_pulp_milp(model: ControllerModel, inp: HorizonInputs) -> PulpMILP:
     g = [var(f"g_{k}", 0, max(float(pv[k]), 0.0)) for k in range(n)]
     zeta = [var(f"zeta_{k}", 0) for k in range(n)]
     t = [var(f"t_{k}", model.t_lo_c) for k in range(n)]
-    e = [var(f"e_{k}", model.e_lo_wh, model.e_hi_wh) for k in range(n)]
+    e = [var(f"e_{k}", model.battery.e_lo_wh, model.battery.e_hi_wh) for k in range(n)]
     f = [var(f"f_{k}", 0) for k in range(n)]
     terms = []
     for k in range(n):
@@ -67,7 +70,7 @@ def build_pulp_milp(model: ControllerModel, inp: HorizonInputs) -> PulpMILP:
             (u_s[k], -w.secondary * tw[k]),
         ]
     prob += pulp.LpAffineExpression(terms)
-    a, b, d = model.fridge_a, model.fridge_b_on_c, model.fridge_d
+    a, b, d = model.fridge.a, model.fridge.b_on_c, model.fridge.d
     for k in range(n):
         if k == 0:
             prob += t[0] - b * u_fr[0] == d * th[0] + a * inp.t_fr0_c, f"fridge_{k}"
@@ -76,12 +79,12 @@ def build_pulp_milp(model: ControllerModel, inp: HorizonInputs) -> PulpMILP:
             prob += t[k] - a * t[k - 1] - b * u_fr[k] == d * th[k], f"fridge_{k}"
             e_prev = e[k - 1]
         prob += (
-            e[k] - e_prev - model.eta_charge * unit * gp[k] + unit / model.eta_discharge * gm[k]
+            e[k] - e_prev - bat.eta_charge * unit * gp[k] + unit / bat.eta_discharge * gm[k]
             == 0,
             f"battery_{k}",
         )
         prob += (
-            model.fridge_energy_wh / model.eta_inverter * u_fr[k]
+            model.fridge.energy_on_wh / model.eta_inverter * u_fr[k]
             + sec[k] / model.eta_inverter * u_s[k]
             + unit * gp[k] - unit * gm[k] - g[k] == 0,
             f"energy_{k}",
@@ -126,7 +129,7 @@ def solve_pulp(
     else:
         raise ValueError(f"solver must be 'highs' or 'cbc', got {solver!r}")
     rec.build_s = build_s
-    if rec.status in ("optimal", "time_limit") and np.all(np.isfinite(_values(pm.u_fr))):
+    if rec.status.has_plan and np.all(np.isfinite(_values(pm.u_fr))):
         gamma = _values(pm.g_plus) - _values(pm.g_minus)
         rec.objective, rec.feasible = replay(model, inp, _values(pm.u_fr), _values(pm.u_s),
                                              gamma)
@@ -134,20 +137,13 @@ def solve_pulp(
 
 
 def _highs_record(pm: PulpMILP, elapsed: float) -> SolveRecord:
-    import highspy
-
     h = pm.problem.solverModel
     info = h.getInfo()
     status = h.getModelStatus()
-    has = info.primal_solution_status == 2
-    label = {
-        highspy.HighsModelStatus.kOptimal: "optimal",
-        highspy.HighsModelStatus.kTimeLimit: "time_limit" if has else "time_limit_no_solution",
-        highspy.HighsModelStatus.kInfeasible: "infeasible",
-    }.get(status, h.modelStatusToString(status))
+    has = info.primal_solution_status == FEASIBLE
     return SolveRecord(
         time_s=elapsed,
-        status=label,
+        status=highs_status(h, status),
         gap=float(info.mip_gap) if has else None,
         bound=float(info.mip_dual_bound),
         solver_objective=float(info.objective_function_value) if has else None,
@@ -161,13 +157,13 @@ def _cbc_record(pm: PulpMILP, elapsed: float, log: str) -> SolveRecord:
     text = result.group(1).strip() if result else ""
     has = pm.problem.sol_status in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)
     if text.startswith("Optimal"):
-        label = "optimal"
+        label = SolveStatus.OPTIMAL
     elif "time" in text.lower():
-        label = "time_limit" if has else "time_limit_no_solution"
+        label = SolveStatus.TIME_LIMIT
     elif "infeasible" in text.lower():
-        label = "infeasible"
+        label = SolveStatus.INFEASIBLE
     else:
-        label = text or pulp.LpStatus[pm.problem.status]
+        label = SolveStatus.OTHER
 
     def number(pattern: str) -> float | None:
         found = re.search(pattern + r"\s*(-?[0-9.eE+-]+|inf|-inf)", log)
@@ -179,7 +175,7 @@ def _cbc_record(pm: PulpMILP, elapsed: float, log: str) -> SolveRecord:
     obj = number(r"Objective value:")
     bound = number(r"Lower bound:")
     gap = number(r"Gap:")
-    if label == "optimal" and gap is None:
+    if label is SolveStatus.OPTIMAL and gap is None:
         gap = 0.0 if bound is None or obj is None else abs(obj - bound) / max(abs(obj), 1e-9)
     return SolveRecord(time_s=elapsed, status=label, gap=gap, bound=bound,
                        solver_objective=obj if has else None)

@@ -18,6 +18,7 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
+from resilient_hems.messages import SolveStatus
 from resilient_hems.studies.bench.options import GUARANTEE_REL_GAP
 
 
@@ -26,7 +27,7 @@ class SolveRecord:
     """One solve of one horizon by one method; ``objective`` is the replayed J."""
 
     time_s: float
-    status: str
+    status: SolveStatus
     objective: float = float("nan")
     feasible: bool = False
     gap: float | None = None  # the solver's proven gap at exit (None: not reported)
@@ -108,7 +109,7 @@ def record_stats(recs: list[SolveRecord], ref_obj: list[float]) -> dict[str, Any
         "build_median_s": percentile(b, 50),
         "solver_gap_median": percentile(gaps, 50),
         "solver_gap_max": float(gaps.max()) if gaps.size else None,
-        "n_time_limit": sum(r.status.startswith("time_limit") for r in recs),
+        "n_time_limit": sum(r.status is SolveStatus.TIME_LIMIT for r in recs),
         "n_no_solution": sum(not math.isfinite(r.objective) for r in recs),
         "gap_vs_bound_median": percentile(gvb, 50),
         "gap_vs_bound_max": float(gvb.max()) if gvb.size else None,

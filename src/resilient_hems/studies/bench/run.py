@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.factory import variant_config
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.sim.loop import Progress
 from resilient_hems.studies.bench.cases import (
@@ -74,10 +75,9 @@ def run_bench(
         return res
 
     specs = []
-    for name, over in MPC_CASES.items():
+    for name in MPC_CASES:
         if name in opts.cases:
-            specs.append(CaseSpec(name, main_cfg.updated(controller=over) if over else main_cfg,
-                                  "mpc"))
+            specs.append(CaseSpec(name, variant_config(main_cfg, name), name))
     if "baseline" in opts.cases:
         specs.append(CaseSpec("baseline", main_cfg, "baseline"))
     runs = {spec.name: (spec, run(spec)) for spec in specs}

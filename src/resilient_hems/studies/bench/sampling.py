@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import cold_solve
+from resilient_hems.control.mpc.controller import Solve
 from resilient_hems.control.mpc.dp import solve_dp
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import (
@@ -23,8 +24,9 @@ from resilient_hems.control.mpc.problem import (
     controller_model,
 )
 from resilient_hems.exogenous import Exogenous
+from resilient_hems.messages import SolveStatus
 from resilient_hems.sim.loop import Progress
-from resilient_hems.studies.bench.cases import CaseSpec, grid_label, mpc_of, solver_label
+from resilient_hems.studies.bench.cases import CaseSpec, grid_label, solver_label
 from resilient_hems.studies.bench.environment import quiet_stdout
 from resilient_hems.studies.bench.options import FINE_GRID, GUARANTEE_REL_GAP, BenchOptions
 from resilient_hems.studies.bench.pulp_model import solve_pulp
@@ -67,18 +69,16 @@ def reference_solve(model: ControllerModel, inp: HorizonInputs, start: Plan | No
 
 def _better_start(*plans: Plan) -> Plan | None:
     """The optimal-status plan with the lowest J (a MIP start), if any."""
-    ok = [p for p in plans if p.status == "optimal" and np.all(np.isfinite(p.u_fr))]
+    ok = [p for p in plans if p.status is SolveStatus.OPTIMAL and np.all(np.isfinite(p.u_fr))]
     return min(ok, key=lambda p: p.objective) if ok else None
 
 
-def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Any, opts: BenchOptions,
+def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Solve, opts: BenchOptions,
                  methods: Sequence[str] = ()) -> dict[str, SolveRecord]:
     """One horizon solved by the shipped solver, the DP on FINE_GRID, HiGHS to ``ref_gap``
     from the better of those two plans, and the given PuLP methods; each record carries its
     gap to the best HiGHS dual bound and to the best J any of them found."""
-    # sampled horizons do not follow each other: no warm start from the previous sample
-    solve = getattr(shipped.solve, "cold", shipped.solve)
-    plan, elapsed = timed(lambda: solve(inp))
+    plan, elapsed = timed(lambda: shipped(inp))
     a = plan_record(model, inp, plan, elapsed)
     fine_plan, fine_t = timed(lambda: solve_dp(model, inp, FINE_GRID))
     fine = plan_record(model, inp, fine_plan, fine_t)
@@ -111,7 +111,7 @@ def _sample_entry(k: int, inp: HorizonInputs, rows: dict[str, SolveRecord]) -> d
 
 
 def _solve_steps(model: ControllerModel, exo: Exogenous, ts: pd.DataFrame, steps: list[int],
-                 shipped: Any, opts: BenchOptions, methods: Sequence[str],
+                 shipped: Solve, opts: BenchOptions, methods: Sequence[str],
                  progress: Progress | None) -> tuple[dict[str, list[SolveRecord]],
                                                      list[dict[str, Any]]]:
     """:func:`solve_sample` on the given steps of a recorded loop: the records per method
@@ -139,7 +139,8 @@ def compare_on_sample(
     the best J found."""
     cfg, ts = spec.cfg, run["ts"]
     model = controller_model(cfg)
-    shipped = mpc_of(make_controller(cfg, "mpc"))
+    # sampled horizons do not follow each other: no warm start from the previous sample
+    shipped = cold_solve(cfg, "mpc")
     steps = list(range(0, len(ts), opts.sample_every))
     recs, samples = _solve_steps(model, exo, ts, steps, shipped, opts, methods, progress)
     shipped_obj = [r.objective for r in recs["shipped"]]
@@ -184,7 +185,7 @@ def quality_check(
     step_pp = 100.0 / wanted if wanted else 0.0
     sec_tol = max(1.0, step_pp) + 1e-9
     model = controller_model(cfg1)
-    solver = mpc_of(make_controller(cfg1, "mpc"))
+    solver = cold_solve(cfg1, "mpc")
     ts = shipped["ts"]
     steps = list(range(0, len(ts), opts.quality_every))
     recs, samples = _solve_steps(model, exo, ts, steps, solver, opts, (), progress)
@@ -252,7 +253,7 @@ def _check_one(model: ControllerModel, inp: HorizonInputs, certify_limit_s: floa
     """The finer DP at this state, then (if asked) HiGHS from its plan for a dual bound.
     Runs in worker processes: one in-place MILP per process and model."""
     fine, elapsed = timed(lambda: solve_dp(model, inp, FINE_GRID))
-    fine_j = fine.objective if fine.status == "optimal" else None
+    fine_j = fine.objective if fine.status is SolveStatus.OPTIMAL else None
     if certify_limit_s is None:
         return _Check(fine_j, elapsed)
     key = (model, certify_limit_s)
@@ -261,7 +262,7 @@ def _check_one(model: ControllerModel, inp: HorizonInputs, certify_limit_s: floa
             _WORKER_MILP[key] = MILPSolver(model, MILPOptions(
                 mip_rel_gap=GUARANTEE_REL_GAP, time_limit_s=certify_limit_s, threads=1))
     plan, t_highs = timed(lambda: _WORKER_MILP[key].solve(
-        inp, start=fine if fine.status == "optimal" else None))
+        inp, start=fine if fine.status is SolveStatus.OPTIMAL else None))
     bound = plan.info.get("dual_bound")
     incumbent = plan_record(model, inp, plan, t_highs)
     return _Check(fine_j, elapsed, float(bound) if bound is not None else None, plan.status,

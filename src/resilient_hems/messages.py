@@ -1,0 +1,120 @@
+"""The loop's vocabulary: what a plant reports, what a forecaster predicts, what a controller
+commands and why. Every layer that takes part in a closed loop (control, sim, and later the
+live service) speaks in these types, so this module imports nothing from the package.
+
+Statuses and sources are ``StrEnum``s whose values are the strings written to a run's time
+series (``solve_status``, ``source``), so records on disk read as before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+import pandas as pd
+
+
+class SolveStatus(StrEnum):
+    """How a controller's solve ended (``NONE``: the controller does not solve)."""
+
+    OPTIMAL = "optimal"
+    TIME_LIMIT = "time_limit"  # stopped by the time limit; a plan only if an incumbent exists
+    INFEASIBLE = "infeasible"
+    NO_SOLUTION = "no_solution"  # the solver ended without any plan
+    INJECTED_FAILURE = "injected_failure"  # fault injection: the solve was made to fail
+    ERROR = "error"  # the solver raised; the exception is in the detail
+    OTHER = "other"  # any other solver outcome; the solver's own text is the detail
+    NO_MEASUREMENT = "no valid measurement"  # the supervisor held the safe default
+    NONE = ""
+
+    @property
+    def has_plan(self) -> bool:
+        """Whether a solve that ended so may carry a plan worth checking."""
+        return self in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT)
+
+
+def status_text(status: SolveStatus, detail: str = "") -> str:
+    """The status as written to a record: errors keep their exception ("error: ValueError:
+    ..."), other solver outcomes the solver's own words."""
+    if status is SolveStatus.ERROR:
+        return f"error: {detail}" if detail else status.value
+    if status is SolveStatus.OTHER and detail:
+        return detail
+    return status.value
+
+
+class DecisionSource(StrEnum):
+    """Which link of the fallback chain produced a command."""
+
+    MPC = "mpc"  # a fresh plan
+    PREVIOUS_PLAN = "previous_plan"  # the last usable plan, shifted by the steps since
+    FALLBACK = "fallback"  # the baseline rule inside the MPC, after the plans failed
+    BASELINE = "baseline"  # the baseline controller itself
+    SAFE_DEFAULT = "safe_default"  # the supervisor's hardware-safe default
+
+
+DEGRADED_SOURCES = (DecisionSource.PREVIOUS_PLAN, DecisionSource.FALLBACK,
+                    DecisionSource.SAFE_DEFAULT)
+"""Sources of a step the MPC's fresh plan did not command (for the MPC's runs)."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Measurements at the start of step ``k`` (at ``time``); NaN = missing; ages [s]."""
+
+    k: int
+    time: pd.Timestamp
+    t_fr_c: float
+    e_bat_wh: float
+    t_fr_age_s: float = 0.0
+    e_bat_age_s: float = 0.0
+    pv_last_wh: float = float("nan")  # PV potential measured over the previous step [Wh]
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """Exogenous inputs from the current step on (index 0 = the step starting at ``time``);
+    per-step energies [Wh], temperatures [degC]."""
+
+    pv_wh: np.ndarray
+    t_house_c: np.ndarray
+    secondary_wh: np.ndarray
+    pv_clearsky_wh: np.ndarray | None = None  # physical upper bound of pv_wh, if known
+    time: pd.Timestamp | None = None  # when the forecast was made (its first step's start)
+
+    def __len__(self) -> int:
+        return len(self.pv_wh)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the house is told to do for one step: loads on/off and the charge controller's
+    c and x_bat. ``expires_at``: a device that has heard nothing newer by then falls back on
+    its own rule (its thermostat), so a silent controller never leaves a load latched."""
+
+    u_fr: int
+    u_s: int
+    charge: int = 1
+    rate: float = 1.0  # x_bat: multiple of the normal charge limit (2 = fast)
+    discharge: int = 1
+    expires_at: pd.Timestamp | None = None
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A command and its provenance, so every step of a run can be audited."""
+
+    command: Command
+    source: DecisionSource
+    solve_time_s: float = 0.0
+    status: SolveStatus = SolveStatus.NONE
+    status_detail: str = ""
+    gap: float = 0.0
+    objective: float = float("nan")
+    estimated_state: bool = False  # a measurement was replaced by the supervisor's estimate
+    forecast_repaired: int = 0  # forecast values the supervisor filled, padded or cut
+
+    @property
+    def status_text(self) -> str:
+        return status_text(self.status, self.status_detail)

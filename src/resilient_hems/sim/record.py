@@ -1,0 +1,173 @@
+"""The step record: one row per simulated step, the schema every run is written in and every
+metric is computed from, and the sinks that keep the rows (an in-memory frame, a Parquet
+file that grows as the run goes).
+
+The schema is :class:`Col`: a column's name carries its unit (``_c``, ``_wh``, ``_s``; no
+suffix: a 0/1 flag, a count or a label), and :data:`DTYPES` its type. ``t_fr_c`` and
+``e_bat_wh`` are the true state at the step's start, ``measured_*`` what the controller was
+given, ``cmd_*`` what it commanded, ``plant_*`` what the plant did, ``*_next_*`` the state
+at the step's end.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+
+from resilient_hems.messages import Decision, Observation
+from resilient_hems.sim.plant import PlantStep
+
+
+class Col(StrEnum):
+    """The columns of a step record, in their order on disk."""
+
+    T_FR_C = "t_fr_c"  # true fridge temperature at the step's start [degC]
+    E_BAT_WH = "e_bat_wh"  # true battery energy at the step's start [Wh]
+    T_HOUSE_C = "t_house_c"  # indoor temperature during the step [degC]
+    MEASURED_T_FR_C = "measured_t_fr_c"  # the reading the controller got (NaN: none)
+    MEASURED_E_BAT_WH = "measured_e_bat_wh"
+    ESTIMATED_STATE = "estimated_state"  # 1: the supervisor replaced a reading
+    FORECAST_REPAIRED = "forecast_repaired"  # forecast values the supervisor repaired
+    PV_POTENTIAL_WH = "pv_potential_wh"  # what PV could deliver in the step [Wh]
+    SECONDARY_DEMAND_WH = "secondary_demand_wh"  # what the lights and fans want [Wh]
+    CMD_U_FR = "cmd_u_fr"
+    CMD_U_S = "cmd_u_s"
+    CMD_CHARGE = "cmd_charge"
+    CMD_DISCHARGE = "cmd_discharge"
+    CMD_RATE = "cmd_rate"  # x_bat: multiple of the normal charge limit
+    SOURCE = "source"  # messages.DecisionSource
+    SOLVE_STATUS = "solve_status"  # messages.status_text
+    SOLVE_TIME_S = "solve_time_s"
+    SOLVE_GAP = "solve_gap"
+    OBJECTIVE = "objective"
+    PLANT_FRIDGE_ON = "plant_fridge_on"  # compressor actually powered
+    PLANT_SECONDARY_ON = "plant_secondary_on"
+    PLANT_SHORTFALL = "plant_shortfall"  # the commanded loads could not all be supplied
+    PLANT_HOUSE_LOAD_WH = "plant_house_load_wh"  # DC energy drawn by the inverter [Wh]
+    PLANT_PV_USED_WH = "plant_pv_used_wh"
+    PLANT_PV_SPILLED_WH = "plant_pv_spilled_wh"
+    PLANT_CHARGE_WH = "plant_charge_wh"
+    PLANT_DISCHARGE_WH = "plant_discharge_wh"
+    T_FR_NEXT_C = "t_fr_next_c"  # fridge temperature at the step's end [degC]
+    E_BAT_NEXT_WH = "e_bat_next_wh"
+    SECONDARY_SERVED_WH = "secondary_served_wh"
+    FRIDGE_ENERGY_WH = "fridge_energy_wh"  # energy the compressor drew [Wh]
+
+
+_INT = {Col.CMD_U_FR, Col.CMD_U_S, Col.CMD_CHARGE, Col.CMD_DISCHARGE, Col.PLANT_FRIDGE_ON,
+        Col.PLANT_SECONDARY_ON, Col.PLANT_SHORTFALL}
+_TEXT = {Col.SOURCE, Col.SOLVE_STATUS}
+DTYPES: dict[Col, str] = {
+    c: "string" if c in _TEXT else "int64" if c in _INT else "float64" for c in Col
+}
+"""The type of every column."""
+
+MAY_BE_NAN = (Col.OBJECTIVE, Col.SOLVE_GAP, Col.MEASURED_T_FR_C, Col.MEASURED_E_BAT_WH)
+"""Columns in which NaN (or inf) is a value (no plan, no reading), not a defect."""
+
+StepRecord = tuple[Any, ...]
+"""One row: the values of :class:`Col`'s columns, in order."""
+
+
+def step_record(obs: Observation, decision: Decision, step: PlantStep) -> StepRecord:
+    """The row of one step."""
+    cmd, res = decision.command, step.result
+    return (
+        step.t_fr_c, step.e_bat_wh, step.t_house_c, obs.t_fr_c, obs.e_bat_wh,
+        float(decision.estimated_state), float(decision.forecast_repaired),
+        step.pv_potential_wh, step.secondary_demand_wh,
+        cmd.u_fr, cmd.u_s, cmd.charge, cmd.discharge, cmd.rate,
+        decision.source.value, decision.status_text, decision.solve_time_s, decision.gap,
+        decision.objective,
+        res.fridge_on, res.secondary_on, res.shortfall, res.house_load_wh, res.pv_used_wh,
+        res.pv_spilled_wh, res.charge_wh, res.discharge_wh, res.t_fr_c, res.e_bat_wh,
+        res.secondary_on * step.secondary_demand_wh, step.fridge_energy_wh,
+    )
+
+
+def records_frame(times: list[pd.Timestamp], rows: list[StepRecord]) -> pd.DataFrame:
+    """Rows as a typed frame indexed by the steps' start times."""
+    index = pd.DatetimeIndex(times, name="time")
+    frame = pd.DataFrame.from_records(rows, columns=[c.value for c in Col], index=index,
+                                      nrows=len(rows))
+    return frame.astype({c.value: t for c, t in DTYPES.items()})
+
+
+def check_schema(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` if it has every column of the schema with finite values where NaN is not a
+    value; a ValueError naming the first defect otherwise."""
+    missing = [c.value for c in Col if c.value not in frame.columns]
+    if missing:
+        raise ValueError(f"step records lack the column(s) {', '.join(missing)}")
+    numeric = [c.value for c in Col if c not in _TEXT and c not in MAY_BE_NAN]
+    values = frame[numeric].to_numpy(dtype=float)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise ValueError(f"step records hold a non-finite value in column {numeric[col]} "
+                         f"at {frame.index[row]}")
+    return frame
+
+
+class Sink(Protocol):
+    """Where the loop puts each step's record."""
+
+    def append(self, time: pd.Timestamp, record: StepRecord) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class FrameSink:
+    """Keeps the rows in memory; :meth:`frame` is the run's time series."""
+
+    def __init__(self) -> None:
+        self.times: list[pd.Timestamp] = []
+        self.rows: list[StepRecord] = []
+
+    def append(self, time: pd.Timestamp, record: StepRecord) -> None:
+        self.times.append(time)
+        self.rows.append(record)
+
+    def close(self) -> None:
+        pass
+
+    def frame(self) -> pd.DataFrame:
+        return records_frame(self.times, self.rows)
+
+
+class ParquetSink(FrameSink):
+    """Writes the rows to a Parquet file in row groups of ``every`` steps as the run goes,
+    so a run that dies keeps all but its last, unfinished group; the rows also stay in
+    memory (:meth:`frame`). ``close`` writes the rest and closes the file."""
+
+    def __init__(self, path: Path, every: int = 144):
+        super().__init__()
+        self.path, self.every = Path(path), every
+        self._writer: Any = None
+        self._written = 0
+
+    def append(self, time: pd.Timestamp, record: StepRecord) -> None:
+        super().append(time, record)
+        if len(self.rows) - self._written >= self.every:
+            self._flush()
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        part = records_frame(self.times[self._written:], self.rows[self._written:])
+        table = pa.Table.from_pandas(part, preserve_index=True)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(self.path, table.schema)
+        self._writer.write_table(table)
+        self._written = len(self.rows)
+
+    def close(self) -> None:
+        if len(self.rows) > self._written or self._writer is None:
+            self._flush()
+        self._writer.close()

@@ -1,0 +1,52 @@
+"""One scenario, one controller variant, one run: the unit task of every study.
+
+:func:`run_scenario` is a pure function of picklable inputs (a configuration, a variant
+name, optionally a weather frame) with no module-level state: it builds the exogenous
+series, the controller and the simulated house itself, so it can run in any worker process
+(``hems simulate``, ``hems reproduce`` and the sweeps all call it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.factory import make_controller, variant_config
+from resilient_hems.exogenous import Exogenous, build_exogenous
+from resilient_hems.metrics import run_metrics
+from resilient_hems.sim.loop import Progress, run_closed_loop
+from resilient_hems.sim.record import FrameSink, ParquetSink
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A run's time series (the step records) and its flat metrics."""
+
+    timeseries: pd.DataFrame
+    metrics: dict[str, Any]
+
+
+def run_scenario(
+    config: ScenarioConfig,
+    controller_kind: str,
+    weather: pd.DataFrame | None = None,
+    *,
+    exogenous: Exogenous | None = None,
+    progress: Progress | None = None,
+    parquet: Path | None = None,
+) -> RunResult:
+    """Simulate ``config`` with the controller variant ``controller_kind`` (a name of
+    ``control.factory.VARIANTS``) on ``weather`` (default: the configuration's).
+
+    ``exogenous`` reuses series already built from the same configuration and weather;
+    ``parquet`` also writes the records to that file as the run goes."""
+    cfg = variant_config(config, controller_kind)
+    exo = build_exogenous(cfg, weather) if exogenous is None else exogenous
+    sink = FrameSink() if parquet is None else ParquetSink(parquet)
+    ts = run_closed_loop(cfg, make_controller(cfg, controller_kind), exo, progress, sink)
+    sim = cfg.simulation
+    return RunResult(ts, run_metrics(ts, sim.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c))
