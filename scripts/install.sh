@@ -1,5 +1,36 @@
 #!/usr/bin/env bash
-# Install resilient-hems with its test and benchmark extras (editable, into the current Python).
+# Install resilient-hems with its test and benchmark extras (editable).
+#
+# Where: the active virtual environment if there is one; else the first python3 on the PATH,
+# unless that Python is "externally managed" (Debian, Ubuntu: pip refuses to install into
+# it, PEP 668), in which case a project environment .venv is created (seeing the system's
+# packages, so what is already installed is not downloaded again) and used: enter it with
+# `source .venv/bin/activate` to run `hems`; scripts/test.sh finds it by itself.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install --disable-pip-version-check -q -e ".[test,bench]"
+python=python3
+if [ -z "${VIRTUAL_ENV:-}" ] && [ -x .venv/bin/python ]; then
+  python=.venv/bin/python
+elif [ -z "${VIRTUAL_ENV:-}" ] && python3 - <<'PY'
+import pathlib, sys, sysconfig
+sys.exit(0 if (pathlib.Path(sysconfig.get_path("stdlib")) / "EXTERNALLY-MANAGED").exists() else 1)
+PY
+then
+  echo "python3 is externally managed: installing into a project environment, .venv" >&2
+  if ! python3 -m venv --system-site-packages .venv; then
+    # Debian ships venv's pip bootstrap separately
+    if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
+      apt-get install -y -q python3-venv
+    else
+      echo "python3 cannot create a virtual environment: install python3-venv" >&2
+      exit 1
+    fi
+    rm -rf .venv
+    python3 -m venv --system-site-packages .venv
+  fi
+  python=.venv/bin/python
+fi
+"$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
+if [ "$python" = .venv/bin/python ]; then
+  echo "installed into .venv: run 'source .venv/bin/activate' to use the hems command" >&2
+fi

@@ -81,28 +81,22 @@ def config_show(config: ConfigOpt = None) -> None:
         sys.stdout.write(to_toml(load_config(config)))
 
 
-def print_table(summary: dict[str, Any]) -> None:
-    from resilient_hems.studies.reproduce import PAPER_TABLE
+def print_table(summary: dict[str, Any], cfg: ScenarioConfig) -> None:
+    from resilient_hems.report.tables import results_rows
+    from resilient_hems.studies.reproduce import PAPER_TABLE, is_paper_week
 
-    table = Table(title="Irma week, system A: ours (paper Table I)")
-    for col in ("run", "fridge violation h/day", "paper", "fridge not served h/day",
-                "secondary not served %", "paper", "fallbacks", "solve ms p50 / p95"):
+    runs = {k: v for k, v in summary.items() if k != "paper"}
+    paper = is_paper_week(cfg)
+    sim = cfg.simulation
+    title = ("Irma week, system A: ours (paper Table I)" if paper else
+             f"{sim.start.isoformat()}, {sim.days:g} days, {cfg.pv.n_panels} panels, "
+             f"{cfg.battery.capacity_wh:g} Wh")
+    cols, rows = results_rows(runs, PAPER_TABLE if paper else None)
+    table = Table(title=title)
+    for col in cols:
         table.add_column(col, justify="right")
-    for name, m in summary.items():
-        if name == "paper":
-            continue
-        paper = PAPER_TABLE.get(name, {})
-        table.add_row(
-            name,
-            f"{m['fridge_violation_h_per_day']:.4f}",
-            f"{paper['fridge_violation_h_per_day']:.4f}" if paper else "",
-            f"{m['fridge_not_served_h_per_day']:.3f}",
-            f"{m['secondary_not_served_pct']:.2f}",
-            f"{paper['secondary_not_served_pct']:.2f}" if paper else "",
-            str(m["fallback_steps"]),
-            (f"{1e3 * m['solve_time_s_median']:.1f} / {1e3 * m['solve_time_s_p95']:.1f}"
-             if m["solve_time_s_max"] else ""),
-        )
+    for row in rows:
+        table.add_row(*row)
     out_console.print(table)
 
 
@@ -122,7 +116,7 @@ def reproduce(
         t0 = time.perf_counter()
         with progress_bars() as bars:
             summary = run(cfg, out, progress=bars, workers=workers)
-        print_table(summary)
+        print_table(summary, cfg)
         out_console.print(
             f"wrote {out}/ (summary.json, timeseries_*.csv, fig*.png) "
             f"in {time.perf_counter() - t0:.1f} s"
@@ -181,7 +175,7 @@ def simulate(
         cfg = with_overrides(load_config(config), inject, fill, weather)
         with progress_bars() as bars:
             summary = reproduce(cfg, out, (controller,), bars)
-        print_table(summary)
+        print_table(summary, cfg)
         out_console.print(f"wrote {out}/")
 
 

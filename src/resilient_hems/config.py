@@ -17,109 +17,27 @@ import tomllib
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal, Self, get_args
+from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-from pydantic.fields import FieldInfo
-from pydantic_core import PydanticCustomError
+from pydantic import Field, ValidationError, model_validator
+
+from resilient_hems.config_fields import Section, fields_toml, related_error, toml_value
+from resilient_hems.config_fields import num_field as num
 
 # In steps: days * 86400 / step_s is computed in floating point, so 0.7 d at 60 s comes out
 # as 1007.9999999999999 steps, and an exact modulo rejected it.
 _WHOLE_STEP_TOL = 1e-9
 
 
-def _num(default: Any, lo: float, hi: float, description: str, *, lo_open: bool = False,
-         hi_open: bool = False) -> Any:
-    """A number field with a finite range; the only way a section declares an int or float.
-
-    Strict, so true is not 1 and "144" is not 144 (an int is still a float); NaN and
-    infinity fail as "not a finite number" before the range is checked, since NaN fails
-    every comparison and would otherwise be reported against whichever bound came first.
-    """
-    bounds = {"gt" if lo_open else "ge": lo, "lt" if hi_open else "le": hi}
-    return Field(default, strict=True, allow_inf_nan=False, description=description, **bounds)
-
-
-def numeric_range(field: FieldInfo) -> tuple[float, bool, float, bool] | None:
-    """(lower, lower is open, upper, upper is open) of a number field, None if unbounded."""
-    lo: tuple[float, bool] | None = None
-    hi: tuple[float, bool] | None = None
-    for m in field.metadata:  # annotated_types Ge, Gt, Le, Lt or Interval: read by attribute
-        if getattr(m, "ge", None) is not None:
-            lo = (m.ge, False)
-        if getattr(m, "gt", None) is not None:
-            lo = (m.gt, True)
-        if getattr(m, "le", None) is not None:
-            hi = (m.le, False)
-        if getattr(m, "lt", None) is not None:
-            hi = (m.lt, True)
-    if lo is None or hi is None:
-        return None
-    return lo[0], lo[1], hi[0], hi[1]
-
-
-def _format_number(x: float) -> str:
-    """1e7 rather than 10000000 where shorter, but never rounded: 4294967295 stays whole."""
-    plain = str(int(x)) if float(x).is_integer() else repr(float(x))
-    if x == 0 or 1e-3 <= abs(x) < 1e4:
-        return plain
-    mantissa, exponent = f"{x:e}".split("e")
-    short = f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
-    return short if len(short) < len(plain) and float(short) == x else plain
-
-
-def format_range(field: FieldInfo) -> str:
-    """``[100, 1e7]``, with ( or ) for an open end."""
-    bounds = numeric_range(field)
-    if bounds is None:
-        return ""
-    lo, lo_open, hi, hi_open = bounds
-    return (f"{'(' if lo_open else '['}{_format_number(lo)}, "
-            f"{_format_number(hi)}{')' if hi_open else ']'}")
-
-
-def _mentions_number(annotation: Any) -> bool:
-    """int or float, also inside ``float | None`` and the like (bool is not a number here)."""
-    return annotation in (int, float) or any(map(_mentions_number, get_args(annotation)))
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-    @classmethod
-    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
-        # Refuse at import, not in review, a number field declared without _num.
-        super().__pydantic_init_subclass__(**kwargs)
-        for name, field in cls.model_fields.items():
-            if not _mentions_number(field.annotation):
-                continue
-            bounds = numeric_range(field)
-            strict = any(getattr(m, "strict", None) is True for m in field.metadata)
-            finite = any(getattr(m, "allow_inf_nan", None) is False for m in field.metadata)
-            if bounds is None or not all(map(math.isfinite, bounds[::2])) or not (
-                strict and finite
-            ):
-                raise TypeError(
-                    f"{cls.__name__}.{name}: declare number fields with _num(...) "
-                    "(finite bounds, strict, no NaN or infinity)"
-                )
-
-
-def _related(field: str, value: Any, rule: str) -> PydanticCustomError:
-    """An error of a rule between fields, reported against ``field`` (see _format_errors)."""
-    context = {"field": field, "value": value, "rule": rule}
-    return PydanticCustomError("related_fields", "{field} ({value}) {rule}", context)
-
-
-class SiteConfig(_Section):
+class SiteConfig(Section):
     """Where the house is; used for solar position (house model, tilted PV)."""
 
-    latitude_deg: float = _num(29.65, -90, 90, "latitude [deg N]")
-    longitude_deg: float = _num(-82.32, -180, 180, "longitude [deg E]")
-    altitude_m: float = _num(54.0, -500, 9000, "altitude [m]")
+    latitude_deg: float = num(29.65, -90, 90, "latitude [deg N]")
+    longitude_deg: float = num(-82.32, -180, 180, "longitude [deg E]")
+    altitude_m: float = num(54.0, -500, 9000, "altitude [m]")
 
 
-class WeatherConfig(_Section):
+class WeatherConfig(Section):
     """Weather input. ``path = ""`` selects the bundled Irma week (NSRDB, Gainesville 2017)."""
 
     # 4096 = PATH_MAX on Linux: a longer path cannot be opened, and fails as OSError deep
@@ -133,21 +51,21 @@ class WeatherConfig(_Section):
     )
 
 
-class PVConfig(_Section):
+class PVConfig(Section):
     """PV array, paper eq. (1)-(2). Defaults: 3 x Canadian Solar CS6K-285."""
 
-    n_panels: int = _num(3, 0, 200, "number of panels in parallel [-]")
-    rated_power_w: float = _num(285.0, 1, 1000, "rated power per panel [W]")
-    gamma_pct_per_c: float = _num(-0.39, -2, 0, "temperature coefficient of power [%/degC]")
-    g_std_w_m2: float = _num(1000.0, 100, 1500, "irradiance at STC [W/m2]")
-    t_std_c: float = _num(25.0, -50, 100, "cell temperature at STC [degC]")
-    u0_w_m2k: float = _num(25.0, 1, 100, "Faiman constant heat loss [W/(m2 K)]")
-    u1_w_m3sk: float = _num(6.84, 0, 50, "Faiman wind heat loss [W/(m2 K) per m/s]")
+    n_panels: int = num(3, 0, 200, "number of panels in parallel [-]")
+    rated_power_w: float = num(285.0, 1, 1000, "rated power per panel [W]")
+    gamma_pct_per_c: float = num(-0.39, -2, 0, "temperature coefficient of power [%/degC]")
+    g_std_w_m2: float = num(1000.0, 100, 1500, "irradiance at STC [W/m2]")
+    t_std_c: float = num(25.0, -50, 100, "cell temperature at STC [degC]")
+    u0_w_m2k: float = num(25.0, 1, 100, "Faiman constant heat loss [W/(m2 K)]")
+    u1_w_m3sk: float = num(6.84, 0, 50, "Faiman wind heat loss [W/(m2 K) per m/s]")
     plane: Literal["horizontal", "tilted"] = Field(
         "horizontal", description="G = GHI (paper) or plane-of-array irradiance via pvlib"
     )
-    tilt_deg: float = _num(29.65, 0, 90, "tilt when plane = tilted [deg]")
-    azimuth_deg: float = _num(180.0, 0, 360, "azimuth, 180 = south [deg]", hi_open=True)
+    tilt_deg: float = num(29.65, 0, 90, "tilt when plane = tilted [deg]")
+    azimuth_deg: float = num(180.0, 0, 360, "azimuth, 180 = south [deg]", hi_open=True)
 
 
 class RateBasis(StrEnum):
@@ -166,34 +84,34 @@ _MAX_BATTERY_WH = 1e6
 _MAX_BATTERY_RATE = 5e4
 
 
-class BatteryConfig(_Section):
+class BatteryConfig(Section):
     """Battery bucket, paper eq. (2). Defaults: 2 x Trojan SPRE 12 225 in series (24 V)."""
 
-    capacity_wh: float = _num(5400.0, 100, _MAX_BATTERY_WH, "upper energy limit E_hi [Wh]")
-    min_energy_wh: float = _num(1080.0, 0, _MAX_BATTERY_WH, "lower energy limit E_lo [Wh]")
-    charge_limit: float = _num(
+    capacity_wh: float = num(5400.0, 100, _MAX_BATTERY_WH, "upper energy limit E_hi [Wh]")
+    min_energy_wh: float = num(1080.0, 0, _MAX_BATTERY_WH, "lower energy limit E_lo [Wh]")
+    charge_limit: float = num(
         810.0, 1, _MAX_BATTERY_RATE, "normal charge limit E_c (W, or Wh/step, see rate_basis)"
     )
-    discharge_limit: float = _num(
+    discharge_limit: float = num(
         844.5, 1, _MAX_BATTERY_RATE, "discharge limit E_dc (W, or Wh/step, see rate_basis)"
     )
     rate_basis: RateBasis = Field(
         RateBasis.POWER_W,
         description="power_w: limits are W (810 W = 33.75 A at 24 V); energy_per_step_wh",
     )
-    eta_charge: float = _num(0.9, 0.5, 1, "charge efficiency [-]")
-    eta_discharge: float = _num(0.9, 0.5, 1, "discharge efficiency [-]")
-    fast_charge_factor: float = _num(2.0, 1, 10, "fast charge = factor x normal limit [-]")
-    initial_energy_wh: float = _num(5400.0, 0, _MAX_BATTERY_WH, "E_bat(0) [Wh]")
-    voltage_v: float = _num(24.0, 6, 1000, "system DC voltage [V]")
+    eta_charge: float = num(0.9, 0.5, 1, "charge efficiency [-]")
+    eta_discharge: float = num(0.9, 0.5, 1, "discharge efficiency [-]")
+    fast_charge_factor: float = num(2.0, 1, 10, "fast charge = factor x normal limit [-]")
+    initial_energy_wh: float = num(5400.0, 0, _MAX_BATTERY_WH, "E_bat(0) [Wh]")
+    voltage_v: float = num(24.0, 6, 1000, "system DC voltage [V]")
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> Self:
         if self.min_energy_wh >= self.capacity_wh:
-            raise _related("min_energy_wh", self.min_energy_wh,
+            raise related_error("min_energy_wh", self.min_energy_wh,
                            f"must be below capacity_wh ({self.capacity_wh})")
         if not self.min_energy_wh <= self.initial_energy_wh <= self.capacity_wh:
-            raise _related(
+            raise related_error(
                 "initial_energy_wh", self.initial_energy_wh,
                 f"must lie between min_energy_wh ({self.min_energy_wh}) and capacity_wh "
                 f"({self.capacity_wh})",
@@ -213,27 +131,28 @@ def _per_step(limit: float, basis: RateBasis, dt_s: float) -> float:
     return limit * dt_s / 3600.0 if basis is RateBasis.POWER_W else limit
 
 
-class InverterConfig(_Section):
+class InverterConfig(Section):
     """DC/AC inverter between the battery bus and the house loads."""
 
-    efficiency: float = _num(0.9, 0.5, 1, "inverter efficiency eta_inv [-]")
+    efficiency: float = num(0.9, 0.5, 1, "inverter efficiency eta_inv [-]")
 
 
-class FridgeConfig(_Section):
+class FridgeConfig(Section):
     """Refrigerator, paper section II-C (Costanzo et al. 2013 grey-box model)."""
 
-    rated_power_w: float = _num(250.0, 10, 2000, "compressor power [W]")
-    capacitance_j_per_c: float = _num(8937.4, 100, 1e7, "C_fr [J/degC]")
-    resistance_c_per_w: float = _num(1.4749, 0.01, 100, "R_fr [degC/W]")
-    cop: float = _num(0.2324, 0.01, 10, "coefficient of performance [-]")
-    t_low_c: float = _num(0.0, -30, 20, "lower band limit [degC]")
-    t_high_c: float = _num(4.0, -30, 20, "upper band limit [degC]")
-    initial_temp_c: float = _num(2.0, -30, 50, "T_fr(0) [degC]")
+    rated_power_w: float = num(250.0, 10, 2000, "compressor power [W]")
+    capacitance_j_per_c: float = num(8937.4, 100, 1e7, "C_fr [J/degC]")
+    resistance_c_per_w: float = num(1.4749, 0.01, 100, "R_fr [degC/W]")
+    cop: float = num(0.2324, 0.01, 10, "coefficient of performance [-]")
+    t_low_c: float = num(0.0, -30, 20, "lower band limit [degC]")
+    t_high_c: float = num(4.0, -30, 20, "upper band limit [degC]")
+    initial_temp_c: float = num(2.0, -30, 50, "T_fr(0) [degC]")
 
     @model_validator(mode="after")
     def _band_ordered(self) -> Self:
         if self.t_low_c >= self.t_high_c:
-            raise _related("t_low_c", self.t_low_c, f"must be below t_high_c ({self.t_high_c})")
+            raise related_error("t_low_c", self.t_low_c,
+                                f"must be below t_high_c ({self.t_high_c})")
         return self
 
 
@@ -245,48 +164,48 @@ _R_HOUSE = (1e-4, 1.0)
 _C_HOUSE = (1e4, 1e9)
 
 
-class HouseConfig(_Section):
+class HouseConfig(Section):
     """Linear RC house of Cui et al. 2019 (four states), AC off. Units W, J, degC, m2."""
 
-    r_wall_c_per_w: float = _num(0.0134, *_R_HOUSE, "R_w [degC/W]")
-    r_attic_c_per_w: float = _num(0.0235, *_R_HOUSE, "R_attic [degC/W]")
-    r_roof_c_per_w: float = _num(0.00156, *_R_HOUSE, "R_roof [degC/W]")
-    r_internal_mass_c_per_w: float = _num(0.00171, *_R_HOUSE, "R_im [degC/W]")
-    r_window_c_per_w: float = _num(0.021, *_R_HOUSE, "R_win [degC/W]")
-    c_wall_j_per_c: float = _num(10383364.0, *_C_HOUSE, "C_w [J/degC]")
-    c_air_j_per_c: float = _num(8665588.0, *_C_HOUSE, "C_in [J/degC]")
-    c_attic_j_per_c: float = _num(704168.0, *_C_HOUSE, "C_attic [J/degC]")
-    c_internal_mass_j_per_c: float = _num(23396403.0, *_C_HOUSE, "C_im [J/degC]")
-    n_people: int = _num(4, 0, 50, "occupants [-]")
-    gain_per_person_w: float = _num(100.0, 0, 500, "sensible gain per person [W]")
-    appliance_gain_w: float = _num(225.0, 0, 1e4, "appliance gain [W]")
-    c1_internal: float = _num(0.691, 0, 1, "internal gain factor C1 [-]")
-    c2_ac: float = _num(0.784, 0, 1, "AC gain factor C2 [-]")
-    c3_solar: float = _num(0.1, 0, 1, "solar gain factor C3 [-]")
-    window_area_m2: float = _num(10.0, 0, 100, "area of each of 4 windows [m2]")
-    shgc: float = _num(0.8, 0, 1, "solar heat gain coefficient [-]")
-    wall_area_m2: float = _num(33.0, 0, 1000, "area of each of 4 walls [m2]")
-    roof_area_m2: float = _num(100.0, 0, 2000, "flat roof area [m2]")
-    absorptance: float = _num(0.9, 0, 1, "solar absorptance alpha [-]")
-    infiltration_w_per_c: float = _num(
+    r_wall_c_per_w: float = num(0.0134, *_R_HOUSE, "R_w [degC/W]")
+    r_attic_c_per_w: float = num(0.0235, *_R_HOUSE, "R_attic [degC/W]")
+    r_roof_c_per_w: float = num(0.00156, *_R_HOUSE, "R_roof [degC/W]")
+    r_internal_mass_c_per_w: float = num(0.00171, *_R_HOUSE, "R_im [degC/W]")
+    r_window_c_per_w: float = num(0.021, *_R_HOUSE, "R_win [degC/W]")
+    c_wall_j_per_c: float = num(10383364.0, *_C_HOUSE, "C_w [J/degC]")
+    c_air_j_per_c: float = num(8665588.0, *_C_HOUSE, "C_in [J/degC]")
+    c_attic_j_per_c: float = num(704168.0, *_C_HOUSE, "C_attic [J/degC]")
+    c_internal_mass_j_per_c: float = num(23396403.0, *_C_HOUSE, "C_im [J/degC]")
+    n_people: int = num(4, 0, 50, "occupants [-]")
+    gain_per_person_w: float = num(100.0, 0, 500, "sensible gain per person [W]")
+    appliance_gain_w: float = num(225.0, 0, 1e4, "appliance gain [W]")
+    c1_internal: float = num(0.691, 0, 1, "internal gain factor C1 [-]")
+    c2_ac: float = num(0.784, 0, 1, "AC gain factor C2 [-]")
+    c3_solar: float = num(0.1, 0, 1, "solar gain factor C3 [-]")
+    window_area_m2: float = num(10.0, 0, 100, "area of each of 4 windows [m2]")
+    shgc: float = num(0.8, 0, 1, "solar heat gain coefficient [-]")
+    wall_area_m2: float = num(33.0, 0, 1000, "area of each of 4 walls [m2]")
+    roof_area_m2: float = num(100.0, 0, 2000, "flat roof area [m2]")
+    absorptance: float = num(0.9, 0, 1, "solar absorptance alpha [-]")
+    infiltration_w_per_c: float = num(
         0.0, 0, 1e4, "infiltration conductance (not given by the paper) [W/degC]"
     )
-    warmup_days: int = _num(7, 0, 60, "days of first-day weather run before the start [d]")
+    warmup_days: int = num(7, 0, 60, "days of first-day weather run before the start [d]")
 
 
-class LoadConfig(_Section):
+class LoadConfig(Section):
     """One secondary load group on a daily schedule (local clock hours)."""
 
     name: str = Field(..., strict=True, min_length=1, max_length=100)
-    count: int = _num(..., 0, 100, "number of units [-]")
-    power_w: float = _num(..., 0, 5000, "rated power per unit [W]")
-    start_hour: float = _num(..., 0, 24, "daily switch-on [h]", hi_open=True)
-    end_hour: float = _num(..., 0, 24, "daily switch-off [h]; below start wraps midnight")
+    count: int = num(..., 0, 100, "number of units [-]")
+    power_w: float = num(..., 0, 5000, "rated power per unit [W]")
+    start_hour: float = num(..., 0, 24, "daily switch-on [h]", hi_open=True)
+    end_hour: float = num(..., 0, 24, "daily switch-off [h]; below start wraps midnight")
 
     @model_validator(mode="after")
     def _nonempty_window(self) -> Self:
         if self.start_hour == self.end_hour % 24 and self.end_hour != 24:
-            raise _related(
+            raise related_error(
                 "end_hour", self.end_hour,
                 f"equals start_hour ({self.start_hour}) of load '{self.name}'; "
                 "the schedule is empty",
@@ -301,7 +220,7 @@ def _paper_loads() -> list[LoadConfig]:
     ]
 
 
-class LoadsConfig(_Section):
+class LoadsConfig(Section):
     """Secondary loads (lights, fans): served together by one switch, as in the paper."""
 
     secondary: list[LoadConfig] = Field(default_factory=_paper_loads, max_length=100)
@@ -314,10 +233,10 @@ class Shortfall(StrEnum):
     SHED_SECONDARY = "shed_secondary"  # secondary circuit shed first, then the fridge
 
 
-class ControllerConfig(_Section):
+class ControllerConfig(Section):
     """MPC settings, paper section III-A and IV-B."""
 
-    horizon_steps: int = _num(144, 1, 2000, "N [steps]")
+    horizon_steps: int = num(144, 1, 2000, "N [steps]")
     weights: Literal["paper", "priority"] = Field(
         "priority", description="paper = lambda (1,1,1,10) exactly; priority = scaled"
     )
@@ -332,34 +251,34 @@ class ControllerConfig(_Section):
         description="dp = exact dynamic programme on a grid; hybrid = DP plan as MIP start, "
         "HiGHS proves the gap; milp = HiGHS alone",
     )
-    mip_rel_gap: float = _num(0.01, 0, 1, "relative MIP gap [-]")
-    time_limit_s: float = _num(5.0, 0.01, 3600, "solver time limit [s]")
-    gamma_min: float = _num(-1.0, -10, 0, "lower bound of Gamma [-]")
-    gamma_max: float = _num(2.0, 0, 10, "upper bound of Gamma [-]")
-    threads: int = _num(1, 1, 64, "solver threads [-]")
+    mip_rel_gap: float = num(0.01, 0, 1, "relative MIP gap [-]")
+    time_limit_s: float = num(5.0, 0.01, 3600, "solver time limit [s]")
+    gamma_min: float = num(-1.0, -10, 0, "lower bound of Gamma [-]")
+    gamma_max: float = num(2.0, 0, 10, "upper bound of Gamma [-]")
+    threads: int = num(1, 1, 64, "solver threads [-]")
 
 
-class SimulationConfig(_Section):
+class SimulationConfig(Section):
     """Closed-loop run."""
 
     # Not strict: a config shipped to a worker as JSON-mode data carries it as a string.
     start: datetime = Field(
         datetime.fromisoformat("2017-09-11T00:00:00-05:00"), description="first step"
     )
-    days: float = _num(7.0, 0, 366, "simulated period [d]", lo_open=True)
-    step_s: int = _num(600, 60, 3600, "time step dt [s]")
+    days: float = num(7.0, 0, 366, "simulated period [d]", lo_open=True)
+    step_s: int = num(600, 60, 3600, "time step dt [s]")
     shortfall: Shortfall = Field(Shortfall.BROWNOUT, description="plant rule on energy shortfall")
 
     @model_validator(mode="after")
     def _whole_steps(self) -> Self:
         if self.start.tzinfo is None:
-            raise _related("start", self.start.isoformat(), "needs a UTC offset")
+            raise related_error("start", self.start.isoformat(), "needs a UTC offset")
         steps = self.days * 86400 / self.step_s
         if abs(steps - round(steps)) > _WHOLE_STEP_TOL:
-            raise _related("days", self.days,
+            raise related_error("days", self.days,
                            f"is not a whole number of {self.step_s}-s steps ({steps:.12g})")
         if round(steps) < 1:
-            raise _related("days", self.days, f"is shorter than one {self.step_s}-s step")
+            raise related_error("days", self.days, f"is shorter than one {self.step_s}-s step")
         return self
 
     @property
@@ -367,50 +286,50 @@ class SimulationConfig(_Section):
         return round(self.days * 86400 / self.step_s)
 
 
-class SupervisorConfig(_Section):
+class SupervisorConfig(Section):
     """Safety envelope around every controller: measurement and forecast checks."""
 
-    max_measurement_age_s: float = _num(
+    max_measurement_age_s: float = num(
         300.0, 1, 86400, "older readings count as missing; a reading is due every step [s]"
     )
-    max_estimate_steps: int = _num(
+    max_estimate_steps: int = num(
         6, 0, 1000, "steps a model estimate may replace a reading [steps]"
     )
-    safe_duty_steps: int = _num(
+    safe_duty_steps: int = num(
         3, 1, 100, "safe default: compressor on 1 step in this many [steps]"
     )
-    forecast_tolerance_wh: float = _num(
+    forecast_tolerance_wh: float = num(
         30.0, 0, 1e6, "PV forecast error that counts as gross disagreement [Wh/step]"
     )
-    correction_steps: int = _num(
+    correction_steps: int = num(
         6, 0, 1000, "steps of PV forecast replaced after a disagreement"
     )
 
 
-class FaultConfig(_Section):
+class FaultConfig(Section):
     """Faults injected into the closed loop (all off by default), reproducible by seed."""
 
-    seed: int = _num(0, 0, 2**32 - 1, "random seed of every injected fault")
-    solver_failure_rate: float = _num(
+    seed: int = num(0, 0, 2**32 - 1, "random seed of every injected fault")
+    solver_failure_rate: float = num(
         0.0, 0, 1, "probability that an MPC solve returns no plan [-]"
     )
-    sensor_dropout_rate: float = _num(
+    sensor_dropout_rate: float = num(
         0.0, 0, 1, "probability that a measurement is missing (NaN) [-]"
     )
-    sensor_stale_rate: float = _num(
+    sensor_stale_rate: float = num(
         0.0, 0, 1, "probability that a sensor freezes for stale_steps [-]"
     )
-    stale_steps: int = _num(6, 1, 1000, "length of a frozen spell [steps]")
-    sensor_noise_c: float = _num(0.0, 0, 10, "fridge sensor noise sd [degC]")
-    sensor_noise_wh: float = _num(0.0, 0, 1000, "battery sensor noise sd [Wh]")
-    forecast_gap_rate: float = _num(
+    stale_steps: int = num(6, 1, 1000, "length of a frozen spell [steps]")
+    sensor_noise_c: float = num(0.0, 0, 10, "fridge sensor noise sd [degC]")
+    sensor_noise_wh: float = num(0.0, 0, 1000, "battery sensor noise sd [Wh]")
+    forecast_gap_rate: float = num(
         0.0, 0, 1, "probability of a NaN block in a step's forecast [-]"
     )
-    forecast_gap_steps: int = _num(12, 1, 1000, "NaN block length [steps]")
-    forecast_short_rate: float = _num(
+    forecast_gap_steps: int = num(12, 1, 1000, "NaN block length [steps]")
+    forecast_short_rate: float = num(
         0.0, 0, 1, "probability that a forecast is cut short [-]"
     )
-    forecast_pv_scale: float = _num(
+    forecast_pv_scale: float = num(
         1.0, 0, 10, "PV forecast = scale x truth (1 = perfect) [-]"
     )
 
@@ -424,7 +343,18 @@ class FaultConfig(_Section):
         ) or self.forecast_pv_scale != 1.0
 
 
-class ScenarioConfig(_Section):
+class FoodSafetyConfig(Section):
+    """Food-safety rules every run is judged by (``food_safety``): USDA / FoodSafety.gov,
+    "Food Safety During Power Outage"; CDC, "Keep Food Safe After a Disaster or Emergency"."""
+
+    usda_temp_c: float = num(4.4, -10, 20, "perishables are at risk above this: 40 F [degC]")
+    usda_max_h: float = num(
+        2.0, 0, 72, "USDA: discard after more than this above usda_temp_c [h]")
+    cdc_max_no_power_h: float = num(
+        4.0, 0, 72, "CDC (the paper's rule): discard after this long without power [h]")
+
+
+class ScenarioConfig(Section):
     """A whole scenario. ``hems config show`` prints it as TOML."""
 
     site: SiteConfig = Field(default_factory=SiteConfig)
@@ -439,11 +369,12 @@ class ScenarioConfig(_Section):
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
+    food_safety: FoodSafetyConfig = Field(default_factory=FoodSafetyConfig)
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:
         if 86400 % self.simulation.step_s:
-            raise _related("simulation.step_s", self.simulation.step_s,
+            raise related_error("simulation.step_s", self.simulation.step_s,
                            "must divide a day (86400 s)")
         return self
 
@@ -463,7 +394,7 @@ _MAX_SHOWN = 80  # characters of a value quoted in a message (a path may be 4096
 
 
 def _shown(value: Any) -> str:
-    text = (_toml_value(value) if isinstance(value, bool | int | float | str | datetime)
+    text = (toml_value(value) if isinstance(value, bool | int | float | str | datetime)
             else repr(value))
     if len(text) > _MAX_SHOWN:
         text = f"{text[:_MAX_SHOWN - 20]}... ({len(text)} characters)"
@@ -533,16 +464,6 @@ def load_config(path: str | Path | None) -> ScenarioConfig:
     return parse_config(data, str(path))
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, datetime):
-        return value.isoformat()
-    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 def to_toml(config: ScenarioConfig) -> str:
     """The scenario as TOML, each field followed by its description and range as a comment."""
     out: list[str] = []
@@ -551,30 +472,10 @@ def to_toml(config: ScenarioConfig) -> str:
         if section_name == "loads":
             for load in section.secondary:
                 out.append("[[loads.secondary]]")
-                out.extend(_fields_toml(load))
+                out.extend(fields_toml(load))
                 out.append("")
             continue
         out.append(f"[{section_name}]  # {type(section).__doc__.splitlines()[0]}")
-        out.extend(_fields_toml(section))
+        out.extend(fields_toml(section))
         out.append("")
     return "\n".join(out)
-
-
-def _fields_toml(section: BaseModel) -> list[str]:
-    lines = []
-    for name, field in type(section).model_fields.items():
-        value = getattr(section, name)
-        line = f"{name} = {_toml_value(value)}"
-        comment = ", ".join(filter(None, [field.description, _range_note(field)]))
-        if comment:
-            line += f"  # {comment}"
-        lines.append(line)
-    return lines
-
-
-def _range_note(field: FieldInfo) -> str:
-    if numeric_range(field) is not None:
-        return f"range {format_range(field)}"
-    max_length = next((m.max_length for m in field.metadata
-                       if getattr(m, "max_length", None) is not None), None)
-    return f"at most {max_length} characters" if max_length else ""

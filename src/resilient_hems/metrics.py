@@ -11,6 +11,9 @@ Definitions (all documented in REPRODUCTION.md):
   band. Primary resiliency = 24 h minus this, per day (the paper's fig. 8 measure).
 * secondary not served: steps in which secondary load was wanted (schedule) but not
   powered, in % of the steps in which it was wanted.
+* food safety (``food_safety``): the longest spells above the band and without power, and
+  whether the food is still safe by the USDA rule (above 4.4 degC for more than 2 h) and
+  the paper's CDC rule (4 h or more without power), with the time each first failed.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from resilient_hems.food_safety import DEFAULT_RULES, FoodSafetyRules, food_safety_metrics
 from resilient_hems.messages import DecisionSource, SolveStatus
 from resilient_hems.sim.record import Col, check_schema
 
@@ -31,9 +35,11 @@ def _percentiles(name: str, x: np.ndarray) -> dict[str, float]:
 
 
 def run_metrics(
-    ts: pd.DataFrame, step_s: float, t_low_c: float, t_high_c: float, days: float | None = None
+    ts: pd.DataFrame, step_s: float, t_low_c: float, t_high_c: float, days: float | None = None,
+    food: FoodSafetyRules = DEFAULT_RULES,
 ) -> dict[str, Any]:
-    """All metrics of one run. ``days`` defaults to the simulated length."""
+    """All metrics of one run, with the food-safety verdicts of ``food``
+    (``food_safety``). ``days`` defaults to the simulated length."""
     check_schema(ts)
 
     def col(c: Col) -> np.ndarray:
@@ -95,4 +101,6 @@ def run_metrics(
         **_percentiles("solve_time_s", solve_times),
         "solve_gap_median": float(np.median(gaps)) if gaps.size else 0.0,
         "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
+        **food_safety_metrics(pd.DatetimeIndex(ts.index), col(Col.T_FR_C), t_next, needed,
+                              fridge_on == 1, step_s, t_high_c, food),
     }

@@ -15,13 +15,11 @@ from pydantic.fields import FieldInfo
 from resilient_hems.config import (
     ConfigError,
     ScenarioConfig,
-    _num,
-    _Section,
     load_config,
-    numeric_range,
     parse_config,
     to_toml,
 )
+from resilient_hems.config_fields import Section, num_field, numeric_range
 
 
 def _walk(cls: type[BaseModel], keys: tuple[Any, ...]) -> list[tuple[tuple[Any, ...], str,
@@ -132,18 +130,18 @@ def test_every_number_refuses_booleans_and_strings(keys, name, field):
 
 
 def test_a_number_field_without_a_range_cannot_be_declared():
-    with pytest.raises(TypeError, match="declare number fields with _num"):
-        class Unbounded(_Section):
+    with pytest.raises(TypeError, match="declare number fields with num_field"):
+        class Unbounded(Section):
             x: float = Field(1.0, gt=0)
-    with pytest.raises(TypeError, match="declare number fields with _num"):
-        class Optional(_Section):
+    with pytest.raises(TypeError, match="declare number fields with num_field"):
+        class Optional(Section):
             x: float | None = Field(None, ge=0, le=1)
-    with pytest.raises(TypeError, match="declare number fields with _num"):
-        class Infinite(_Section):
+    with pytest.raises(TypeError, match="declare number fields with num_field"):
+        class Infinite(Section):
             x: float = Field(1.0, ge=0, le=math.inf, strict=True, allow_inf_nan=False)
 
-    class Bounded(_Section):
-        x: float = _num(1.0, 0, 2, "x [-]")
+    class Bounded(Section):
+        x: float = num_field(1.0, 0, 2, "x [-]")
 
     assert Bounded(x=2).x == 2.0
 

@@ -12,7 +12,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "resilient_hems"
 
 LAYERS = [
-    {"config", "messages", "food_safety"},
+    {"config", "config_fields", "messages", "food_safety"},
     {"models", "weather", "fault_streams"},
     {"exogenous"},
     {"forecast"},

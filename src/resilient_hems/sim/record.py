@@ -11,6 +11,7 @@ at the step's end.
 
 from __future__ import annotations
 
+import os
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
@@ -140,15 +141,17 @@ class FrameSink:
 
 
 class ParquetSink(FrameSink):
-    """Writes the rows to a Parquet file in row groups of ``every`` steps as the run goes,
-    so a run that dies keeps all but its last, unfinished group; the rows also stay in
-    memory (:meth:`frame`). ``close`` writes the rest and closes the file."""
+    """Writes the rows as a Parquet dataset (a folder of part files of ``every`` steps each,
+    ``part-00000.parquet``, ...) as the run goes: each part is complete on disk (written
+    under a temporary name, then renamed), so a run that dies keeps every finished part and
+    ``pandas.read_parquet(folder)`` reads them back in order. The rows also stay in memory
+    (:meth:`frame`); ``close`` writes the last, shorter part."""
 
-    def __init__(self, path: Path, every: int = 144):
+    def __init__(self, folder: Path, every: int = 144):
         super().__init__()
-        self.path, self.every = Path(path), every
-        self._writer: Any = None
+        self.folder, self.every = Path(folder), every
         self._written = 0
+        self._parts = 0
 
     def append(self, time: pd.Timestamp, record: StepRecord) -> None:
         super().append(time, record)
@@ -156,18 +159,14 @@ class ParquetSink(FrameSink):
             self._flush()
 
     def _flush(self) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         part = records_frame(self.times[self._written:], self.rows[self._written:])
-        table = pa.Table.from_pandas(part, preserve_index=True)
-        if self._writer is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = pq.ParquetWriter(self.path, table.schema)
-        self._writer.write_table(table)
-        self._written = len(self.rows)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        final = self.folder / f"part-{self._parts:05d}.parquet"
+        tmp = final.with_name(f".{final.name}.tmp")
+        part.to_parquet(tmp, engine="pyarrow")
+        os.replace(tmp, final)
+        self._written, self._parts = len(self.rows), self._parts + 1
 
     def close(self) -> None:
-        if len(self.rows) > self._written or self._writer is None:
+        if len(self.rows) > self._written:
             self._flush()
-        self._writer.close()

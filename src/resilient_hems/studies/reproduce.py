@@ -24,6 +24,7 @@ import pandas as pd
 from resilient_hems.config import ScenarioConfig, to_toml
 from resilient_hems.control.factory import REPRODUCTION, variant_config
 from resilient_hems.exogenous import Exogenous, build_exogenous
+from resilient_hems.report.tables import markdown, results_rows
 from resilient_hems.results import (
     inputs_hash,
     write_atomic,
@@ -47,6 +48,13 @@ PAPER_SAMPLES_8_DAYS = {"baseline": 342, "mpc": 2}
 ProgressFactory = Callable[[str, int], Progress]
 
 
+def is_paper_week(cfg: ScenarioConfig) -> bool:
+    """Whether ``cfg`` simulates the paper's period on its data (the bundled Irma week from
+    its start, 7 days at 10 min), so that the paper's Table I is the reference."""
+    default = ScenarioConfig()
+    return cfg.simulation == default.simulation and cfg.weather.path == default.weather.path
+
+
 def run_variant(
     cfg: ScenarioConfig,
     variant: str,
@@ -66,9 +74,10 @@ def run_variant(
             return done["metrics"]
     run = run_scenario(cfg, variant, exogenous=exo, progress=progress)
     ts, metrics, sim = run.timeseries, run.metrics, vcfg.simulation
-    metrics["fridge_violation_h_per_day_over_8_days"] = (
-        metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
-    )
+    if is_paper_week(cfg):
+        metrics["fridge_violation_h_per_day_over_8_days"] = (
+            metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
+        )
     if marker is not None and series is not None:
         # the series first: a marker exists only when its series is complete
         write_timeseries(series, ts)
@@ -133,7 +142,9 @@ def reproduce(
     from resilient_hems.report.figures import reproduction_figures
 
     reproduction_figures(out, cfg, exo, list(variants))
-    write_atomic(out / "table.md", results_table(summary))
+    runs = {v: results[v] for v in variants}
+    write_atomic(out / "table.md",
+                 markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(cfg) else None)))
     return summary
 
 
@@ -144,27 +155,3 @@ def inputs_frame(exo: Exogenous) -> pd.DataFrame:
     frame["t_house_c"] = exo.t_house_c
     frame["secondary_demand_wh"] = exo.secondary_wh
     return frame
-
-
-def results_table(summary: dict[str, Any]) -> str:
-    """Markdown table of ours beside the paper's Table I."""
-    lines = [
-        "| run | fridge violation h/day (paper) | over 8 days | fridge not served h/day "
-        "| secondary not served % (paper) | fallbacks | solve p95 s |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, m in summary.items():
-        if name == "paper":
-            continue
-        paper = PAPER_TABLE.get(name, {})
-        pv = paper.get("fridge_violation_h_per_day")
-        ps = paper.get("secondary_not_served_pct")
-        lines.append(
-            f"| {name} | {m['fridge_violation_h_per_day']:.4f}"
-            f"{f' ({pv:.4f})' if pv is not None else ''}"
-            f" | {m['fridge_violation_h_per_day_over_8_days']:.4f}"
-            f" | {m['fridge_not_served_h_per_day']:.3f}"
-            f" | {m['secondary_not_served_pct']:.2f}{f' ({ps:.2f})' if ps is not None else ''}"
-            f" | {m['fallback_steps']} | {m['solve_time_s_p95']:.4f} |"
-        )
-    return "\n".join(lines) + "\n"

@@ -17,6 +17,7 @@ import pandas as pd
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.factory import make_controller, variant_config
 from resilient_hems.exogenous import Exogenous, build_exogenous
+from resilient_hems.food_safety import FoodSafetyRules
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import Progress, run_closed_loop
 from resilient_hems.sim.record import FrameSink, ParquetSink
@@ -49,4 +50,6 @@ def run_scenario(
     sink = FrameSink() if parquet is None else ParquetSink(parquet)
     ts = run_closed_loop(cfg, make_controller(cfg, controller_kind), exo, progress, sink)
     sim = cfg.simulation
-    return RunResult(ts, run_metrics(ts, sim.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c))
+    food = FoodSafetyRules(**cfg.food_safety.model_dump())
+    return RunResult(ts, run_metrics(ts, sim.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c,
+                                     food=food))

@@ -1,0 +1,61 @@
+"""The results table of a set of runs, as rows of text: printed by the CLI and written as
+``table.md``. The paper's numbers appear beside ours only for the paper's own scenario."""
+
+from __future__ import annotations
+
+from typing import Any
+
+DEGRADED = ("previous_plan", "fallback", "safe_default")
+"""Sources of a step that no fresh plan (or the baseline itself) commanded."""
+
+
+_OPEN_AT_END = {"usda": "food_usda_open_at_end", "cdc": "fridge_not_served_open_at_end"}
+"""The flag of a spell still open when the run ends: a "safe" verdict is then provisional."""
+
+
+def _food(m: dict[str, Any], rule: str) -> str:
+    if m.get(f"food_safe_{rule}", True):
+        return "safe" + (" so far" if m.get(_OPEN_AT_END[rule]) else "")
+    since = str(m.get(f"food_unsafe_since_{rule}") or "")
+    return f"unsafe from {since[5:16].replace('T', ' ')}" if since else "unsafe"
+
+
+def _degraded(m: dict[str, Any]) -> str:
+    parts = [f"{src} {m[f'{src}_steps']}" for src in DEGRADED if m.get(f"{src}_steps")]
+    if m.get("estimated_state_steps"):
+        parts.append(f"estimated state {m['estimated_state_steps']}")
+    return ", ".join(parts) or "0"
+
+
+def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, float]] | None
+                 ) -> tuple[list[str], list[list[str]]]:
+    """(column titles, rows) of the runs in ``summary``; with ``paper`` (the paper's Table I
+    by run name) its values and our 8-day reading beside ours."""
+    cols = ["run", "fridge violation h/day", "fridge not served h/day",
+            "secondary not served %", "food (USDA, 4.4 degC 2 h)", "food (CDC, 4 h no power)",
+            "degraded steps", "solve ms p50 / p95"]
+    if paper is not None:
+        cols[2:2] = ["paper", "over 8 days"]
+        cols.insert(5, "paper")
+    rows = []
+    for name, m in summary.items():
+        ref = (paper or {}).get(name, {})
+        st = (f"{1e3 * m['solve_time_s_median']:.1f} / {1e3 * m['solve_time_s_p95']:.1f}"
+              if m["solve_time_s_max"] else "")
+        row = [name, f"{m['fridge_violation_h_per_day']:.4f}",
+               f"{m['fridge_not_served_h_per_day']:.3f}", f"{m['secondary_not_served_pct']:.2f}",
+               _food(m, "usda"), _food(m, "cdc"), _degraded(m), st]
+        if paper is not None:
+            pv, ps = ref.get("fridge_violation_h_per_day"), ref.get("secondary_not_served_pct")
+            row[2:2] = [f"{pv:.4f}" if pv is not None else "",
+                        f"{m['fridge_violation_h_per_day_over_8_days']:.4f}"]
+            row.insert(5, f"{ps:.2f}" if ps is not None else "")
+        rows.append(row)
+    return cols, rows
+
+
+def markdown(cols: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table."""
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
