@@ -14,7 +14,20 @@ from pathlib import Path
 
 from resilient_hems.config import ScenarioConfig, to_toml
 
-CMD = [sys.executable, "-m", "resilient_hems.cli", "reproduce", "--workers", "1"]
+CMD = [sys.executable, "-m", "resilient_hems.cli", "reproduce", "--workers", "2"]
+
+
+def _processes_naming(folder: Path) -> list[int]:
+    """Live processes whose command line names ``folder`` (the run and its workers)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            continue
+        if entry.name.isdigit() and str(folder).encode() in cmd:
+            found.append(int(entry.name))
+    return found
 
 
 def _results(path: Path) -> dict:
@@ -41,6 +54,11 @@ def test_killed_run_resumes_to_identical_results(tmp_path):
     time.sleep(random.uniform(0.0, 1.0))
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    # its workers die with it: none is left to write into the folder after it
+    deadline = time.monotonic() + 5
+    while _processes_naming(resumed) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _processes_naming(resumed)
     assert not (resumed / "summary.json").exists() or proc.returncode == 0
     # no half-written file under a final name: every CSV present parses to the full length
     for csv in resumed.glob("timeseries_*.csv"):

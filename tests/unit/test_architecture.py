@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "src" / "resilient_hems"
 
 LAYERS = [
     {"config", "config_fields", "messages", "food_safety"},
-    {"models", "weather", "fault_streams"},
+    {"models", "weather", "fault_streams", "systems"},
     {"exogenous"},
     {"forecast"},
     {"control"},

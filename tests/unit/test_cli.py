@@ -63,7 +63,8 @@ def test_reproduce_one_day_writes_everything_and_resumes(tmp_path):
     for fig in ("fig3_secondary_demand", "fig6_violation", "inputs",
                 "fig5_fridge_battery_mpc", "fig5_secondary_baseline"):
         assert (out / f"{fig}.png").stat().st_size > 10_000
-    assert "7.1250" in res.stdout and "48.63" in res.stdout
+    # one day is not the paper's week: its Table I is not shown beside ours
+    assert "7.1250" not in res.stdout and "1 days" in res.stdout
     assert not list(out.glob(".*.tmp"))
     # a rerun after a crash that lost one run reuses the finished ones and recomputes the
     # lost one to identical numbers

@@ -36,7 +36,7 @@ def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, 
             "degraded steps", "solve ms p50 / p95"]
     if paper is not None:
         cols[2:2] = ["paper", "over 8 days"]
-        cols.insert(5, "paper")
+        cols.insert(6, "paper")
     rows = []
     for name, m in summary.items():
         ref = (paper or {}).get(name, {})
@@ -49,7 +49,7 @@ def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, 
             pv, ps = ref.get("fridge_violation_h_per_day"), ref.get("secondary_not_served_pct")
             row[2:2] = [f"{pv:.4f}" if pv is not None else "",
                         f"{m['fridge_violation_h_per_day_over_8_days']:.4f}"]
-            row.insert(5, f"{ps:.2f}" if ps is not None else "")
+            row.insert(6, f"{ps:.2f}" if ps is not None else "")
         rows.append(row)
     return cols, rows
 

@@ -13,9 +13,8 @@ and a rerun into the same folder reuses finished runs whose configuration matche
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +33,7 @@ from resilient_hems.results import (
 )
 from resilient_hems.sim.loop import Progress
 from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.workers import manager, process_pool
 
 PAPER_TABLE = {
     "baseline": {"fridge_violation_h_per_day": 7.1250, "secondary_not_served_pct": 57.0},
@@ -105,8 +105,8 @@ def _run_parallel(
     bars: dict[str, Progress],
     workers: int,
 ) -> dict[str, dict[str, Any]]:
-    with mp.Manager() as manager, ProcessPoolExecutor(workers) as pool:
-        queue = manager.Queue()
+    with manager() as shared, process_pool(workers) as pool:
+        queue = shared.Queue()
         futures = {v: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
         pending = set(futures.values())
         while pending:

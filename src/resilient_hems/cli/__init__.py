@@ -10,68 +10,24 @@ import os
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from resilient_hems.config import (
-    ConfigError,
-    ScenarioConfig,
-    load_config,
-    parse_config,
-    to_toml,
+from resilient_hems.cli.common import (
+    ConfigOpt,
+    UserError,
+    out_console,
+    progress_bars,
+    user_errors,
 )
+from resilient_hems.config import ScenarioConfig, load_config, parse_config, to_toml
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
 app.add_typer(config_app, name="config")
-# a pipe or CI log gets 80 columns by default, too narrow for the results table
-out_console = Console(width=max(Console().width, 120))
-err_console = Console(stderr=True)
-
-
-class UserError(Exception):
-    """A mistake in the user's input: reported in one line, exit code 2."""
-
-
-@contextmanager
-def user_errors() -> Iterator[None]:
-    from resilient_hems.weather import WeatherError
-
-    try:
-        yield
-    except (ConfigError, WeatherError, UserError) as err:
-        err_console.print(f"[bold red]error:[/] {err}", highlight=False)
-        raise typer.Exit(2) from None
-
-
-@contextmanager
-def progress_bars() -> Iterator[Callable[[str, int], Callable[[int, int], None]]]:
-    with Progress(
-        TextColumn("{task.description:>16}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=err_console,
-        transient=False,
-    ) as bars:
-
-        def factory(name: str, total: int) -> Callable[[int, int], None]:
-            task = bars.add_task(name, total=total)
-            return lambda k, n: bars.update(task, completed=k)
-
-        yield factory
-
-
-ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", "-c", help="scenario TOML (default: the paper's)")
-]
 
 
 @config_app.command("show")

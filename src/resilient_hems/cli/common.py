@@ -1,0 +1,65 @@
+"""What every ``hems`` command shares: one-line user errors (exit code 2, never a
+traceback), warnings shown as one line, progress bars, the consoles and the --config
+option."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from resilient_hems.config import ConfigError
+
+# a pipe or CI log gets 80 columns by default, too narrow for the results table
+out_console = Console(width=max(Console().width, 120))
+err_console = Console(stderr=True)
+
+
+class UserError(Exception):
+    """A mistake in the user's input: reported in one line, exit code 2."""
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    from resilient_hems.weather import WeatherError
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        err_console.print(f"[bold yellow]warning:[/] {message}", highlight=False)
+
+    shown, warnings.showwarning = warnings.showwarning, show
+    try:
+        yield
+    except (ConfigError, WeatherError, UserError) as err:
+        err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+        raise typer.Exit(2) from None
+    finally:
+        warnings.showwarning = shown
+
+
+@contextmanager
+def progress_bars() -> Iterator[Callable[[str, int], Callable[[int, int], None]]]:
+    with Progress(
+        TextColumn("{task.description:>16}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=False,
+    ) as bars:
+
+        def factory(name: str, total: int) -> Callable[[int, int], None]:
+            task = bars.add_task(name, total=total)
+            return lambda k, n: bars.update(task, completed=k)
+
+        yield factory
+
+
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", "-c", help="scenario TOML (default: the paper's)")
+]
