@@ -1,6 +1,9 @@
 """Writing a results folder so that nothing is lost if a run dies: every file is written to
-a temporary name and renamed into place, and the folder records what produced it
-(configuration, package and solver versions, a hash of the inputs).
+a temporary name and renamed into place (with the permissions of a normally created file),
+and the folder records what produced it (configuration, package and solver versions, a
+hash of the inputs) and a SHA-256 of every file it holds, so that only what verifies is
+reused. A destination is checked before the work starts (:func:`prepare_output_dir`,
+:func:`check_output_file`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,53 @@ import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK
+"""What open() would give a new file; mkstemp's own 0600 would hide results from others."""
+
+
+class OutputError(ValueError):
+    """A destination the results cannot be written to; the message says why."""
+
+
+def prepare_output_dir(path: Path) -> Path:
+    """``path`` as an existing, writable folder (created if missing), or OutputError."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"--out {path}: is a file, not a folder; choose another path")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-test."):
+            pass
+    except (NotADirectoryError, FileExistsError):
+        raise OutputError(f"--out {path}: a part of the path is a file, not a folder") from None
+    except OSError as err:
+        raise OutputError(f"--out {path}: cannot write there ({err.strerror})") from None
+    return path
+
+
+def check_output_file(path: Path) -> Path:
+    """``path`` as a file that can be written (its folder is created), or OutputError."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; give a file name")
+    try:
+        prepare_output_dir(path.parent)
+    except OutputError:
+        raise OutputError(f"{path}: cannot be written: {path.parent} is not a writable "
+                          "folder") from None
+    return path
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
 
 def write_atomic(path: Path, data: str | bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
@@ -26,6 +76,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
     mode = "wb" if isinstance(data, bytes) else "w"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, mode) as fh:
             fh.write(data)
             fh.flush()
@@ -78,3 +129,13 @@ def write_run_header(out: Path, cfg: ScenarioConfig, input_hash: str) -> None:
     """config.toml and provenance.json of a results folder."""
     write_atomic(out / "config.toml", to_toml(cfg))
     write_json(out / "provenance.json", provenance(cfg, input_hash))
+
+
+def record_files(out: Path) -> None:
+    """Add the SHA-256 of every file of the folder to its provenance.json."""
+    prov_path = out / "provenance.json"
+    prov = json.loads(prov_path.read_text())
+    prov["files_sha256"] = {p.name: file_sha256(p) for p in sorted(out.iterdir())
+                            if p.is_file() and not p.name.startswith(".")
+                            and p.name != prov_path.name}
+    write_json(prov_path, prov)

@@ -19,11 +19,13 @@ from rich.table import Table
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
+    note,
     out_console,
     progress_bars,
     user_errors,
 )
 from resilient_hems.config import ScenarioConfig, load_config, parse_config, to_toml
+from resilient_hems.results import check_output_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
@@ -71,7 +73,7 @@ def reproduce(
         cfg = load_config(config)
         t0 = time.perf_counter()
         with progress_bars() as bars:
-            summary = run(cfg, out, progress=bars, workers=workers)
+            summary = run(cfg, out, progress=bars, workers=workers, notes=note)
         print_table(summary, cfg)
         out_console.print(
             f"wrote {out}/ (summary.json, timeseries_*.csv, fig*.png) "
@@ -114,7 +116,7 @@ def simulate(
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/simulate"),
     inject: Annotated[
         str, typer.Option(help="faults, e.g. solver_failure_rate=0.1,sensor_dropout_rate=0.05 "
-                          "(names: hems config show, [faults])")
+                          "(names: hems config show, section faults)")
     ] = "",
     fill: Annotated[bool, typer.Option("--fill", help="interpolate weather gaps")] = False,
     weather: Annotated[Path | None, typer.Option(help="weather CSV / NSRDB file")] = None,
@@ -130,7 +132,7 @@ def simulate(
             )
         cfg = with_overrides(load_config(config), inject, fill, weather)
         with progress_bars() as bars:
-            summary = reproduce(cfg, out, (controller,), bars)
+            summary = reproduce(cfg, out, (controller,), bars, notes=note)
         print_table(summary, cfg)
         out_console.print(f"wrote {out}/")
 
@@ -197,6 +199,8 @@ def bench(
             raise UserError(str(err)) from None
         cfg = load_config(config)
         with progress_bars() as bars:
+            if json_path is not None:
+                check_output_file(json_path)
             result = run_bench(opts, cfg, progress=bars)
         for title, columns, rows in tables(result):
             table = Table(title=title)

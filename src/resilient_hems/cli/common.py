@@ -27,6 +27,7 @@ class UserError(Exception):
 
 @contextmanager
 def user_errors() -> Iterator[None]:
+    from resilient_hems.results import OutputError
     from resilient_hems.weather import WeatherError
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
@@ -35,11 +36,16 @@ def user_errors() -> Iterator[None]:
     shown, warnings.showwarning = warnings.showwarning, show
     try:
         yield
-    except (ConfigError, WeatherError, UserError) as err:
+    except (ConfigError, WeatherError, OutputError, UserError) as err:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False)
         raise typer.Exit(2) from None
     finally:
         warnings.showwarning = shown
+
+
+def note(text: str) -> None:
+    """Tell the user what a study did besides computing (reused, recomputed, removed)."""
+    err_console.print(f"[bold]note:[/] {text}", highlight=False)
 
 
 @contextmanager

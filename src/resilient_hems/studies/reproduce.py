@@ -25,7 +25,10 @@ from resilient_hems.control.factory import REPRODUCTION, variant_config
 from resilient_hems.exogenous import Exogenous, build_exogenous
 from resilient_hems.report.tables import markdown, results_rows
 from resilient_hems.results import (
+    file_sha256,
     inputs_hash,
+    prepare_output_dir,
+    record_files,
     write_atomic,
     write_json,
     write_run_header,
@@ -61,33 +64,74 @@ def run_variant(
     exo: Exogenous,
     out: Path | None,
     progress: Progress | None = None,
-) -> dict[str, Any]:
-    """Run one variant (or reuse its finished result in ``out``) and return its metrics."""
+) -> tuple[dict[str, Any], str]:
+    """Run one variant (or reuse its finished result in ``out``); its metrics and a note
+    of what was done ("computed", "reused", or why a stored result was recomputed)."""
     vcfg = variant_config(cfg, variant)
-    marker = None if out is None else out / f"metrics_{variant}.json"
-    series = None if out is None else out / f"timeseries_{variant}.csv"
-    if marker is not None and marker.exists() and series is not None and series.exists():
-        done = json.loads(marker.read_text())
-        if done.get("config_toml") == to_toml(vcfg):
+    note = "computed"
+    if out is not None:
+        stored, note = _stored(out, variant, to_toml(vcfg))
+        if stored is not None:
             if progress is not None:
                 progress(exo.n_steps, exo.n_steps)
-            return done["metrics"]
+            return stored, note
     run = run_scenario(cfg, variant, exogenous=exo, progress=progress)
     ts, metrics, sim = run.timeseries, run.metrics, vcfg.simulation
     if is_paper_week(cfg):
         metrics["fridge_violation_h_per_day_over_8_days"] = (
             metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
         )
-    if marker is not None and series is not None:
-        # the series first: a marker exists only when its series is complete
+    if out is not None:
+        # the series first: a marker exists only when its series is complete, and it
+        # records the series' checksum so that only an intact series is ever reused
+        series = out / f"timeseries_{variant}.csv"
         write_timeseries(series, ts)
-        write_json(marker, {"config_toml": to_toml(vcfg), "metrics": metrics})
-    return metrics
+        write_json(out / f"metrics_{variant}.json",
+                   {"config_toml": to_toml(vcfg), "timeseries_sha256": file_sha256(series),
+                    "metrics": metrics})
+    return metrics, note
+
+
+def _stored(out: Path, variant: str, config_toml: str) -> tuple[dict[str, Any] | None, str]:
+    """The metrics of a finished run of ``variant`` in ``out`` if its record is intact,
+    was made with ``config_toml`` and its series verifies; else None and why."""
+    marker, series = out / f"metrics_{variant}.json", out / f"timeseries_{variant}.csv"
+    if not marker.exists():
+        return None, "computed"
+    try:
+        done = json.loads(marker.read_text())
+        metrics, recorded = done["metrics"], done.get("timeseries_sha256")
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return None, f"recomputed: {marker.name} was damaged"
+    if done.get("config_toml") != config_toml:
+        return None, "recomputed: the configuration changed"
+    if not series.exists():
+        return None, f"recomputed: {series.name} was missing"
+    if recorded != file_sha256(series):
+        return None, f"recomputed: {series.name} did not match its checksum"
+    return metrics, "reused"
+
+
+RESULT_FILES = ("timeseries_*.csv", "metrics_*.json", "summary.json", "table.md", "fig*.png",
+                "inputs.png", "inputs.csv")
+"""What a reproduction writes besides config.toml and provenance.json."""
+
+
+def _remove_foreign(out: Path, config_toml: str) -> list[str]:
+    """Remove the results of an earlier run of another scenario from ``out`` (only files a
+    reproduction writes); their names."""
+    previous = out / "config.toml"
+    if not previous.exists() or previous.read_text(errors="replace") == config_toml:
+        return []
+    removed = sorted({p.name for pattern in RESULT_FILES for p in out.glob(pattern)})
+    for name in removed:
+        (out / name).unlink()
+    return removed
 
 
 def _run_in_worker(
     cfg: ScenarioConfig, variant: str, exo: Exogenous, out: Path, queue: Any
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], str]:
     every = max(exo.n_steps // 100, 1)
 
     def report(k: int, n: int) -> None:
@@ -104,7 +148,7 @@ def _run_parallel(
     out: Path,
     bars: dict[str, Progress],
     workers: int,
-) -> dict[str, dict[str, Any]]:
+) -> dict[str, tuple[dict[str, Any], str]]:
     with manager() as shared, process_pool(workers) as pool:
         queue = shared.Queue()
         futures = {v: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
@@ -118,39 +162,57 @@ def _run_parallel(
         return {name: f.result() for name, f in futures.items()}
 
 
+Notes = Callable[[str], None]
+
+
 def reproduce(
     cfg: ScenarioConfig,
     out: Path,
     variants: tuple[str, ...] = REPRODUCTION,
     progress: ProgressFactory | None = None,
     workers: int = 1,
+    notes: Notes | None = None,
 ) -> dict[str, Any]:
     """Run every variant (``workers`` processes at once), write summary.json and the
-    figures; return the summary."""
+    figures; return the summary. ``notes`` is told what was reused, recomputed (and why)
+    or removed from ``out``."""
+    say = notes or (lambda _text: None)
+    prepare_output_dir(out)
     exo = build_exogenous(cfg)
-    out.mkdir(parents=True, exist_ok=True)
+    removed = _remove_foreign(out, to_toml(cfg))
+    if removed:
+        say(f"removed {len(removed)} file(s) of an earlier run of another scenario: "
+            f"{', '.join(removed)}")
     write_run_header(out, cfg, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
     write_timeseries(out / "inputs.csv", inputs_frame(exo))
     bars = {} if progress is None else {v: progress(v, exo.n_steps) for v in variants}
     if workers > 1 and len(variants) > 1:
-        results = _run_parallel(cfg, variants, exo, out, bars, workers)
+        done = _run_parallel(cfg, variants, exo, out, bars, workers)
     else:
-        results = {v: run_variant(cfg, v, exo, out, bars.get(v)) for v in variants}
-    summary: dict[str, Any] = {v: results[v] for v in variants}
-    summary["paper"] = PAPER_TABLE
+        done = {v: run_variant(cfg, v, exo, out, bars.get(v)) for v in variants}
+    for v in variants:
+        if done[v][1] != "computed":
+            say(f"{v}: {done[v][1]}")
+    runs = {v: done[v][0] for v in variants}
+    summary: dict[str, Any] = {**runs, "paper": PAPER_TABLE}
     write_json(out / "summary.json", summary)
     from resilient_hems.report.figures import reproduction_figures
 
     reproduction_figures(out, cfg, exo, list(variants))
-    runs = {v: results[v] for v in variants}
     write_atomic(out / "table.md",
                  markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(cfg) else None)))
+    record_files(out)
     return summary
+
+
+WEATHER_UNITS = {"ghi": "ghi_w_m2", "dni": "dni_w_m2", "temp_air": "temp_air_c",
+                 "wind_speed": "wind_speed_m_s"}
+"""The weather columns of inputs.csv, named with their units."""
 
 
 def inputs_frame(exo: Exogenous) -> pd.DataFrame:
     """The exogenous series of a run, with the weather they came from."""
-    frame = exo.weather[["ghi", "dni", "temp_air", "wind_speed"]].copy()
+    frame = exo.weather[list(WEATHER_UNITS)].rename(columns=WEATHER_UNITS)
     frame["pv_potential_wh"] = exo.pv_wh
     frame["t_house_c"] = exo.t_house_c
     frame["secondary_demand_wh"] = exo.secondary_wh
