@@ -18,8 +18,8 @@ def test_rows_without_the_paper():
     assert "paper" not in cols and "over 8 days" not in cols
     row = dict(zip(cols, rows[0], strict=True))
     assert row["degraded steps"] == "previous_plan 2, fallback 1, estimated state 3"
-    assert row["food (USDA, 4.4 degC 2 h)"] == "unsafe from 09-12 03:10"
-    assert row["food (CDC, 4 h no power)"] == "safe so far"
+    assert row["food safe (USDA)"] == "no, 09-12 03:10"
+    assert row["food safe (CDC)"] == "safe so far"
     assert row["solve ms p50 / p95"] == "20.0 / 30.0"
 
 

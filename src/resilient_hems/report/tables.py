@@ -1,5 +1,8 @@
 """The results table of a set of runs, as rows of text: printed by the CLI and written as
-``table.md``. The paper's numbers appear beside ours only for the paper's own scenario."""
+``table.md``. The paper's numbers appear beside ours only for the paper's own scenario.
+The food columns say "safe", "safe so far" (a spell is still open at the end of the run)
+or "no" with the local time it first failed: USDA, above 4.4 degC for more than 2 h; CDC
+(the paper's rule), 4 h or more without power."""
 
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ def _food(m: dict[str, Any], rule: str) -> str:
     if m.get(f"food_safe_{rule}", True):
         return "safe" + (" so far" if m.get(_OPEN_AT_END[rule]) else "")
     since = str(m.get(f"food_unsafe_since_{rule}") or "")
-    return f"unsafe from {since[5:16].replace('T', ' ')}" if since else "unsafe"
+    return f"no, {since[5:16].replace('T', ' ')}" if since else "no"
 
 
 def _degraded(m: dict[str, Any]) -> str:
@@ -32,7 +35,7 @@ def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, 
     """(column titles, rows) of the runs in ``summary``; with ``paper`` (the paper's Table I
     by run name) its values and our 8-day reading beside ours."""
     cols = ["run", "fridge violation h/day", "fridge not served h/day",
-            "secondary not served %", "food (USDA, 4.4 degC 2 h)", "food (CDC, 4 h no power)",
+            "secondary not served %", "food safe (USDA)", "food safe (CDC)",
             "degraded steps", "solve ms p50 / p95"]
     if paper is not None:
         cols[2:2] = ["paper", "over 8 days"]
