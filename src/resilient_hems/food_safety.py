@@ -338,12 +338,8 @@ def cdc_verdict(
 
     Parameters
     ----------
-    needed : array_like of bool, shape (n,)
-        The fridge needed power in the step.
-    powered : array_like of bool, shape (n,)
-        The compressor got power in the step.
-    step_s : float
-        Step length [s].
+    needed, powered, step_s
+        As in :func:`longest_not_served_h`.
     rules : FoodSafetyRules, optional
         ``cdc_max_no_power_h`` [h].
 
