@@ -41,7 +41,9 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
     """Read the scenario's weather (unless given) and derive the exogenous series."""
     sim = cfg.simulation
     if weather is None:
-        weather = read_weather(cfg.weather.path or None, fill_gaps=cfg.weather.fill_gaps)
+        weather = read_weather(cfg.weather.path or None, fill_gaps=cfg.weather.fill_gaps,
+                               latitude_deg=cfg.site.latitude_deg,
+                               longitude_deg=cfg.site.longitude_deg)
     step = sim.step_s
     if infer_step_s(weather) != step:
         weather = resample_weather(weather, step)

@@ -43,7 +43,11 @@ def _imports(path: Path, top_level_only: bool) -> set[str]:
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            found.add(node.module)
+            # "from package import module" imports the module, not only the package
+            base = PACKAGE.parent / node.module.replace(".", "/")
+            subs = {f"{node.module}.{a.name}" for a in node.names
+                    if (base / f"{a.name}.py").exists() or (base / a.name).is_dir()}
+            found |= subs or {node.module}
     return {m for m in found if m.split(".")[0] == "resilient_hems"}
 
 

@@ -146,8 +146,49 @@ def test_nan_value_filled() -> None:
 
 def test_non_numeric() -> None:
     msg = _error("non_numeric.csv")
-    assert "column 'wind_speed' has 1 non-numeric value(s), first 'calm' at line 3" in msg
-    assert "2017-09-12T12:10:00-05:00" in msg
+    assert "column 'wind_speed', line 3 (2017-09-12T12:10:00-05:00): 'calm' is text" in msg
+    assert "a plain number in m/s" in msg
+
+
+def test_text_in_a_number_column_is_quoted_as_text_not_reported_missing() -> None:
+    msg = _error("text_in_number.csv")
+    # the first in file order; '#N/A' (a pandas NA spelling, not ours) is text too
+    assert "column 'ghi', line 5 (2017-09-12T12:30:00-05:00): 'n/a W' is text, not a number" in msg
+    assert "by column: 'ghi' 1; 'dni' 1" in msg
+    assert "NaN / empty" not in msg
+    assert "a plain number in W/m2" in msg and "leave its cell empty" in msg and "--fill" in msg
+
+
+def test_text_is_refused_even_with_fill_gaps() -> None:
+    msg = _error("text_in_number.csv", fill_gaps=True)
+    assert "'n/a W' is text" in msg
+
+
+def test_empty_cells_and_na_strings_stay_missing_values() -> None:
+    msg = _error("na_strings.csv")
+    assert "7 NaN / empty value(s)" in msg
+    assert "'wind_speed' 2 (first at line 6, 2017-09-12T12:40:00-05:00)" in msg
+    assert "is text" not in msg
+    df = read_weather(DATA / "na_strings.csv", fill_gaps=True)
+    assert df.attrs["filled"].startswith("filled 7 NaN value(s)")
+    assert df.loc[f"2017-09-12T12:10:00{TZ}", "ghi"] == pytest.approx((812 + 805) / 2)
+
+
+def test_text_in_an_extra_number_column_is_refused_not_dropped(tmp_path: Path) -> None:
+    # dhi is used by the PV model when present: a typo must not silently drop the column
+    text = "time,ghi,dni,dhi,temp_air,wind_speed\n" + "".join(
+        f"2017-09-12T12:{m:02d}:00-05:00,800,600,{'x' if m == 10 else 100},30,1\n"
+        for m in (0, 10, 20)
+    )
+    with pytest.raises(WeatherError, match=r"column 'dhi', line 3 \(.*\): 'x' is text"):
+        read_weather(_write(tmp_path, text))
+
+
+def test_infinite_value_is_named_as_such(tmp_path: Path) -> None:
+    path = _write(tmp_path, _rows(f"2017-09-12T12:00:00{TZ},800,600,30,1",
+                                  f"2017-09-12T12:10:00{TZ},800,600,inf,1"))
+    with pytest.raises(WeatherError, match=r"column 'temp_air', line 3 .*'inf' is infinite"):
+        read_weather(path)
 
 
 def test_duplicate() -> None:
@@ -178,6 +219,14 @@ def test_gap_filled_by_time_interpolation() -> None:
     assert infer_step_s(df) == 600
     assert df["ghi"].tolist() == [800.0, 810.0, 820.0, 830.0, 840.0, 850.0, 860.0]
     assert df.attrs["filled"] == "filled 2 missing row(s) by linear time interpolation"
+
+
+def test_unparseable_time_is_quoted_as_unparseable() -> None:
+    msg = _error("unparseable_time.csv")
+    assert "column 'time', line 3: '12/09/2017 12:10' cannot be parsed as a date and time" in msg
+    assert "1 of 3 row(s) unparseable" in msg
+    assert "without a UTC offset" not in msg
+    assert "ISO 8601" in msg and "2017-09-11T00:00:00-05:00" in msg
 
 
 def test_naive_timestamps() -> None:
@@ -307,6 +356,37 @@ def test_psm3_fixture() -> None:
     row = df.iloc[1]
     assert (row["ghi"], row["dni"], row["temp_air"], row["wind_speed"]) == (810, 660, 30, 1.6)
     assert df.attrs["metadata"]["latitude"] == pytest.approx(29.65)
+
+
+def test_psm3_text_is_quoted_with_line_and_time() -> None:
+    msg = _error("psm3_text.csv")
+    assert (
+        "NSRDB PSM3 column 'GHI', line 5 (2017-09-12T11:30:00-05:00): 'n/a W' is text, "
+        "not a number" in msg
+    )
+
+
+def test_psm3_missing_marker_is_a_missing_value_on_its_own_line() -> None:
+    # '-' is one of our missing markers (pvlib alone fails on it); a blank line precedes it
+    msg = _error("psm3_missing.csv")
+    assert "1 NaN / empty value(s) in column(s) 'ghi' 1 (first at line 6, " in msg
+    df = read_weather(DATA / "psm3_missing.csv", fill_gaps=True)
+    assert df["ghi"].iloc[1] == pytest.approx((780 + 825) / 2)
+
+
+def test_psm3_integer_column_and_date_problems_are_named(tmp_path: Path) -> None:
+    lines = (DATA / "psm3_sample.csv").read_text().splitlines()
+    cols = lines[2].split(",")
+
+    def with_cell(col: str, value: str) -> Path:
+        row = lines[4].split(",")
+        row[cols.index(col)] = value
+        return _write(tmp_path, "\n".join([*lines[:4], ",".join(row), *lines[5:]]) + "\n")
+
+    with pytest.raises(WeatherError, match=r"column 'Cloud Type', line 5 .*an empty cell is not"):
+        read_weather(with_cell("Cloud Type", ""))
+    with pytest.raises(WeatherError, match=r"line 5: Year/Month/Day/Hour/Minute 2017/13/12/11/30"):
+        read_weather(with_cell("Month", "13"))
 
 
 def test_psm3_old_layout_without_local_time_zone(tmp_path: Path) -> None:

@@ -10,6 +10,16 @@ REQUIRED_COLUMNS: tuple[str, ...] = ("ghi", "dni", "temp_air", "wind_speed")
 wind speed [m/s]."""
 
 
+IRRADIANCE_COLUMNS: tuple[str, ...] = ("ghi", "dni", "dhi")
+"""Irradiance columns [W/m2] that are checked (units, night) and clipped when present."""
+
+
+COLUMN_UNITS: dict[str, str] = {
+    "ghi": "W/m2", "dni": "W/m2", "dhi": "W/m2", "temp_air": "degC", "wind_speed": "m/s"
+}
+"""Units of the columns the simulation reads, for messages that say what to write."""
+
+
 class WeatherError(ValueError):
     """Weather data that cannot be used as they are.
 
@@ -29,6 +39,13 @@ def missing_rows(first: pd.Timestamp, k: int, td: pd.Timedelta) -> str:
     if k == 1:
         return f"1 missing row at {first.isoformat()}"
     return f"{k} missing rows from {first.isoformat()} to {(first + (k - 1) * td).isoformat()}"
+
+
+def fmt_offset(minutes: float) -> str:
+    """A UTC offset in minutes as ISO 8601 text, e.g. ``-300`` -> ``"-05:00"``."""
+    sign = "-" if minutes < 0 else "+"
+    m = round(abs(minutes))
+    return f"{sign}{m // 60:02d}:{m % 60:02d}"
 
 
 def fmt_step(step_s: int) -> str:

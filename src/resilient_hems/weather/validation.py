@@ -6,7 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from resilient_hems.weather.common import FILL_HINT, WeatherError, fmt_step, missing_rows
+from resilient_hems.weather.common import (
+    FILL_HINT,
+    IRRADIANCE_COLUMNS,
+    WeatherError,
+    fmt_step,
+    missing_rows,
+)
 from resilient_hems.weather.timegrid import infer_step_s, step_diffs_s
 
 #: Irradiance above this [W/m2] is physically implausible at the surface.
@@ -23,9 +29,6 @@ TEMP_AIR_RANGE_C = (-60.0, 60.0)
 
 #: Plausible wind speed upper bound [m/s].
 WIND_SPEED_MAX_M_S = 75.0
-
-
-_IRRADIANCE_COLUMNS = ("ghi", "dni", "dhi")
 
 
 def validate(df: pd.DataFrame, line_no: np.ndarray, name: str, fill_gaps: bool) -> pd.DataFrame:
@@ -106,7 +109,7 @@ def validate(df: pd.DataFrame, line_no: np.ndarray, name: str, fill_gaps: bool) 
         df, filled = _fill(df, td, n_before, n_after, n_missing, n_nan, name)
         line_no = None
     _check_units(df, line_no, name)
-    for col in _IRRADIANCE_COLUMNS:
+    for col in IRRADIANCE_COLUMNS:
         if col in df.columns:
             df[col] = df[col].clip(lower=0.0)
     df.index.name = "time"
@@ -170,7 +173,7 @@ def _check_units(df: pd.DataFrame, line_no: np.ndarray | None, name: str) -> Non
     def at(mask: np.ndarray) -> str:
         return f"first at {_where(mask)}; {int(mask.sum())} row(s)"
 
-    for col in _IRRADIANCE_COLUMNS:
+    for col in IRRADIANCE_COLUMNS:
         if col not in df.columns:
             continue
         v = df[col].to_numpy()
