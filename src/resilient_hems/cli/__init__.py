@@ -16,7 +16,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from resilient_hems.cli import sizing
+from resilient_hems.cli import resilience, sizing
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
@@ -31,6 +31,7 @@ from resilient_hems.results import check_output_file
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
 app.add_typer(config_app, name="config")
+app.add_typer(resilience.app)
 app.add_typer(sizing.app)
 
 

@@ -1,0 +1,227 @@
+"""``hems resilience``: every outage start in a year, for a grid of sizes and controllers,
+and the cheapest size meeting a target (``studies.resilience``)."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich import box
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from resilient_hems.cli.common import (
+    ConfigOpt,
+    UserError,
+    err_console,
+    out_console,
+    user_errors,
+)
+from resilient_hems.config import load_config
+from resilient_hems.systems import PAPER_SIZES, System
+
+app = typer.Typer(add_completion=False)
+
+_RANGE_RE = re.compile(r"\s*(\d+)\s*(?::\s*(\d+)\s*)?")
+
+
+def parse_range(text: str, option: str) -> list[int]:
+    """``"2:6"`` -> [2, 3, 4, 5, 6] (both ends included), ``"4"`` -> [4], and comma lists of
+    those (``"2,4:5"``); a UserError naming ``option`` otherwise."""
+    values: list[int] = []
+    for item in text.split(","):
+        m = _RANGE_RE.fullmatch(item)
+        if m is None:
+            raise UserError(f"{option} {text!r}: {item.strip()!r} is not N or FIRST:LAST "
+                            "(whole numbers, e.g. 2:6)")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        if hi < lo:
+            raise UserError(f"{option} {text!r}: {lo}:{hi} is empty (FIRST above LAST)")
+        values += [v for v in range(lo, hi + 1) if v not in values]
+    return values
+
+
+def parse_sizes(sizes: str, panels: str, strings: str) -> tuple[System, ...]:
+    """The sizes of ``--sizes`` (names of the paper's A-F), or every combination of
+    ``--panels`` and ``--strings`` named ``p{panels}s{strings}``; default A-F."""
+    if (panels or strings) and sizes:
+        raise UserError("give either --sizes or --panels with --strings, not both")
+    if panels or strings:
+        if not (panels and strings):
+            raise UserError("--panels and --strings go together (e.g. --panels 2:6 "
+                            "--strings 1:3)")
+        return tuple(System(f"p{p}s{s}", p, s) for p in parse_range(panels, "--panels")
+                     for s in parse_range(strings, "--strings"))
+    if not sizes:
+        return tuple(PAPER_SIZES.values())
+    names = [n.strip() for n in sizes.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PAPER_SIZES]
+    if unknown or not names:
+        raise UserError(f"--sizes {sizes!r}: unknown size(s) {', '.join(unknown) or '(none)'}; "
+                        f"choose from {', '.join(PAPER_SIZES)} or use --panels and --strings")
+    if len(set(names)) != len(names):
+        raise UserError(f"--sizes {sizes!r}: a size is named twice")
+    return tuple(PAPER_SIZES[n] for n in names)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """The per-size table and, if asked, the cheapest sizes."""
+    study = summary["study"]
+    table = Table(title=f"{study['windows']} outages of {study['days']:g} d, every "
+                        f"{study['every_days']} d from {study['first_start'][:10]}: share of "
+                        "windows served (fridge), food safe (USDA, CDC); hours not served and "
+                        "in violation per day, secondary not served; the worst window",
+                  box=box.SIMPLE_HEAD, padding=(0, 1), collapse_padding=True,
+                  pad_edge=False)
+    for col in ("size", "cost\n$", "ctrl", "ok/\nerror", "fridge\nok",
+                f"<={study['tolerance_h']:g}\nh/d", "USDA", "CDC",
+                "not served h/d\np50/p90/max", "violation\nh/d p90/max",
+                "second.\n% p50/max", "worst\nstart"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for e in summary["sizes"]:
+        w = e.get("worst")
+        dist = ("-" if w is None else
+                f"{e['fridge_not_served_h_per_day_median']:.2f}/"
+                f"{e['fridge_not_served_h_per_day_p90']:.2f}/"
+                f"{e['fridge_not_served_h_per_day_max']:.2f}")
+        table.add_row(
+            e["size"], f"{e['cost_usd']:.0f}", e["controller"], f"{e['ok']}/{e['errors']}",
+            _pct(e["fridge_ok"]), _pct(e["fridge_ok_tol"]), _pct(e["food_ok_usda"]),
+            _pct(e["food_ok_cdc"]), dist,
+            "-" if w is None else (f"{e['fridge_violation_h_per_day_p90']:.2f}/"
+                                   f"{e['fridge_violation_h_per_day_max']:.2f}"),
+            "-" if w is None else (f"{e['secondary_not_served_pct_median']:.0f}/"
+                                   f"{e['secondary_not_served_pct_max']:.0f}"),
+            "-" if w is None else w["start"][:10],
+        )
+    out_console.print(table)
+    answer = summary.get("cheapest")
+    if answer is None:
+        return
+    out_console.print(f"cheapest size meeting {answer['target']}:")
+    for controller, a in answer["answers"].items():
+        metric = answer["metric"]
+        if a["size"] is None:
+            best = a.get("best_on_grid")
+            text = "none on the grid" + (
+                f" (best: {best['size']}, ${best['cost_usd']:.0f}, {metric} = "
+                f"{best[metric]:.3f})" if best else "")
+        else:
+            ups = ", ".join(f"{r['size']} ${r['cost_usd']:.0f} ({r[metric]:.3f})"
+                            for r in a["runners_up"])
+            text = (f"{a['size']} at ${a['cost_usd']:.0f} ({metric} = {a[metric]:.3f})"
+                    + (f"; runners-up: {ups}" if ups else ""))
+        if a["sizes_with_errors"]:
+            text += f"; not considered (failed windows): {', '.join(a['sizes_with_errors'])}"
+        out_console.print(f"  {controller:>10}: {text}")
+    if answer.get("cost_saved_usd") is not None:
+        out_console.print(f"  cost saved by {answer['controller']} against "
+                          f"{answer['reference']}: ${answer['cost_saved_usd']:.0f}")
+    elif answer.get("cost_saved_more_than_usd") is not None:
+        out_console.print(f"  cost saved by {answer['controller']} against "
+                          f"{answer['reference']}: more than "
+                          f"${answer['cost_saved_more_than_usd']:.0f}")
+
+
+@app.command("resilience")
+def resilience(
+    out: Annotated[Path, typer.Option(help="results folder")] = Path("results/resilience"),
+    days: Annotated[float, typer.Option(min=0.01, max=366, help="outage length [d]")] = 7.0,
+    every_days: Annotated[int, typer.Option(
+        min=1, max=365, help="days between outage starts (1: every day of the year)")] = 1,
+    sizes: Annotated[str, typer.Option(help="paper sizes, e.g. A,C,F (default A-F)")] = "",
+    panels: Annotated[str, typer.Option(
+        help="panel counts, e.g. 2:6 (with --strings: every combination, named p3s1)")] = "",
+    strings: Annotated[str, typer.Option(help="battery string counts, e.g. 1:3")] = "",
+    controllers: Annotated[str, typer.Option(help="controller variants")] = "baseline,mpc",
+    tolerance_h: Annotated[float, typer.Option(
+        min=0, max=24, help="a window within tolerance has at most this not served [h/day]")
+    ] = 0.25,
+    workers: Annotated[int, typer.Option(
+        min=0, help="local worker processes (0: run in this process)")] = os.cpu_count() or 1,
+    scheduler: Annotated[str | None, typer.Option(
+        help="address of an existing Dask scheduler, used as it is")] = None,
+    cheapest: Annotated[str | None, typer.Option(
+        help='target, e.g. "fridge_ok>=0.95" (fridge_ok, fridge_ok_tol, food_ok_usda, '
+             "food_ok_cdc: shares in [0, 1])")] = None,
+    controller: Annotated[str, typer.Option(help="the controller --cheapest is for")] = "mpc",
+    batch: Annotated[int, typer.Option(min=1, help="rows per Parquet part")] = 50,
+    flush_s: Annotated[float, typer.Option(
+        min=0.05, help="longest time a finished row waits to be written [s]")] = 5.0,
+    retry_errors: Annotated[bool, typer.Option(
+        "--retry-errors", help="rerun the tasks recorded as failed")] = False,
+    config: ConfigOpt = None,
+) -> None:
+    """Outages starting at every (k-th) day of the year for a grid of sizes: the share of
+    windows each size rides through, and the cheapest size meeting a target."""
+    from resilient_hems.control.factory import VARIANTS
+    from resilient_hems.studies.resilience import (
+        Engine,
+        ResilienceSpec,
+        run_resilience,
+        sized_config,
+    )
+    from resilient_hems.studies.resilience_results import StudyLocked, TargetError, parse_target
+
+    with user_errors():
+        names = tuple(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip()))
+        bad = [c for c in names if c not in VARIANTS]
+        if bad or not names:
+            raise UserError(f"--controllers {controllers!r}: unknown {', '.join(bad) or '(none)'}"
+                            f"; choose from {', '.join(VARIANTS)}")
+        target = None
+        if cheapest is not None:
+            try:
+                target = parse_target(cheapest)
+            except TargetError as err:
+                raise UserError(f"--cheapest: {err}") from None
+            if controller not in names:
+                raise UserError(f"--controller {controller!r} is not among --controllers "
+                                f"({', '.join(names)})")
+        grid = parse_sizes(sizes, panels, strings)
+        base = load_config(config)
+        for size in grid:  # one message now rather than a failed task per window
+            sized_config(base, size)
+        spec = ResilienceSpec(base, grid, names, days, every_days, tolerance_h)
+        engine = Engine(workers, scheduler, batch, flush_s, retry_errors)
+        t0 = time.perf_counter()
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
+                      console=err_console) as bars:
+            bar = bars.add_task("windows", total=None)
+            started = False
+
+            def progress(done: int, total: int) -> None:
+                nonlocal started
+                if not started:  # tasks found done are no speed: keep them out of "left"
+                    bars.reset(bar, total=total, completed=done)
+                    started = True
+                bars.update(bar, completed=done)
+
+            try:
+                result = run_resilience(spec, out, engine, progress, target=target,
+                                        target_controller=controller)
+            except StudyLocked as err:
+                raise UserError(str(err)) from None
+        print_summary(result.summary)
+        study = result.summary["study"]
+        out_console.print(
+            f"{result.computed} task(s) run, {result.skipped} found done; "
+            f"{study['tasks_ok']} ok, {study['tasks_error']} failed; wrote {out}/ "
+            f"(windows.parquet, summary.json, resiliency_vs_cost.png, served_by_month.png) "
+            f"in {time.perf_counter() - t0:.1f} s")

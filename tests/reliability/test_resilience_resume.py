@@ -1,0 +1,89 @@
+"""Nothing lost, nothing left behind: a year study killed with SIGKILL at a random moment
+(after some parts are on disk) leaves no worker alive and, rerun with the same command,
+ends with exactly the rows of a study that ran through."""
+
+from __future__ import annotations
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import psutil
+import pyarrow.parquet as pq
+
+from resilient_hems.studies import resilience_results as results
+
+ARGS = ["--days", "1", "--every-days", "12", "--sizes", "A,F", "--controllers", "baseline",
+        "--tolerance-h", "0.25", "--cheapest", "fridge_ok>=0.9", "--controller", "baseline",
+        "--batch", "4", "--flush-s", "0.5"]
+"""31 starts x 2 sizes of 1-day baseline outages: about 10 s of one core."""
+
+CMD = [sys.executable, "-m", "resilient_hems.cli", "resilience", *ARGS]
+
+
+def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
+    """Those of ``procs`` still running (a zombie has ended; its reaper is gone)."""
+    out = []
+    for p in procs:
+        try:
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def _rows(folder: Path) -> pd.DataFrame:
+    rows = results.read_windows(folder / "windows.parquet")
+    rows = rows.drop(columns=[c for c in results.WALL_CLOCK_COLUMNS if c in rows])
+    return rows.sort_values("key").reset_index(drop=True)
+
+
+def _summary(folder: Path) -> dict:
+    summary = json.loads((folder / "summary.json").read_text())
+    for k in ("wall_s", "computed_now"):
+        summary["study"].pop(k)
+    return summary
+
+
+def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path):
+    straight = tmp_path / "straight"
+    # the reference runs in this process: the same tasks, no cluster
+    done = subprocess.run([*CMD, "--out", str(straight), "--workers", "0"], check=True,
+                          capture_output=True, text=True)
+    assert "baseline: A at $1100" in done.stdout or "baseline: F at $2200" in done.stdout
+
+    resumed = tmp_path / "resumed"
+    args = [*CMD, "--out", str(resumed), "--workers", "2"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parts = resumed / "windows.parquet"
+    deadline = time.monotonic() + 180
+    while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline:
+        assert proc.poll() is None, "the study ended before it wrote a part"
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, 1.5))
+    family = psutil.Process(proc.pid).children(recursive=True)
+    assert len(family) >= 2  # the two workers (and multiprocessing's resource tracker)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # the workers die with the study: none is left to compute or write after it
+    deadline = time.monotonic() + 5
+    while _alive(family) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not _alive(family)
+    # every part on disk is complete (written under a temporary name, then renamed)
+    written = sorted(parts.glob("part-*.parquet"))
+    killed_rows = sum(pq.read_table(p).num_rows for p in written)
+    assert written and 0 < killed_rows < 2 * 31  # killed midway
+
+    again = subprocess.run(args, check=True, capture_output=True, text=True)
+    assert f"{killed_rows} found done" in again.stdout
+    pd.testing.assert_frame_equal(_rows(resumed), _rows(straight))
+    # each task once: what was on disk was skipped, what was not was run once
+    assert sum(pq.read_table(p).num_rows for p in parts.glob("part-*.parquet")) == 2 * 31
+    assert _summary(resumed) == _summary(straight)
