@@ -253,6 +253,14 @@ class ControllerConfig(Section):
     )
     mip_rel_gap: float = num(0.01, 0, 1, "relative MIP gap [-]")
     time_limit_s: float = num(5.0, 0.01, 3600, "solver time limit [s]")
+    # Above time_limit_s, so that HiGHS's own limit (and its incumbent) ends a solve first
+    # and the deadline only catches a solver that overruns it; the DP's 25 ms never comes
+    # near it. Below time_limit_s it cuts every long MILP solve before HiGHS can stop it.
+    solve_deadline_s: float = num(
+        6.0, 0.01, 3600,
+        "wall-clock deadline of one MPC solve; past it the step falls back and the solve is "
+        "abandoned [s]",
+    )
     gamma_min: float = num(-1.0, -10, 0, "lower bound of Gamma [-]")
     gamma_max: float = num(2.0, 0, 10, "upper bound of Gamma [-]")
     threads: int = num(1, 1, 64, "solver threads [-]")
@@ -294,9 +302,6 @@ class SupervisorConfig(Section):
     )
     max_estimate_steps: int = num(
         6, 0, 1000, "steps a model estimate may replace a reading [steps]"
-    )
-    safe_duty_steps: int = num(
-        3, 1, 100, "safe default: compressor on 1 step in this many [steps]"
     )
     forecast_tolerance_wh: float = num(
         30.0, 0, 1e6, "PV forecast error that counts as gross disagreement [Wh/step]"

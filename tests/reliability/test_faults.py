@@ -95,18 +95,24 @@ def test_noisy_sensors_are_used_as_read_and_the_run_degrades_gracefully(exo, bas
     assert m["fridge_violation_h_per_day"] <= baseline["fridge_violation_h_per_day"]
 
 
-def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_duty_cycle():
+def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_default():
     sup = make_controller(DAY, "baseline")
     exo = build_exogenous(DAY)
     fc = Forecast(exo.pv_wh, exo.t_house_c, exo.secondary_wh)
-    sources = []
+    decisions = []
     for k in range(12):
         t = 2.0 if k == 0 else float("nan")
-        d = sup.decide(Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0), fc)
-        sources.append(d.source)
-    # step 0 measured, steps 1-6 estimated from the model, then the safe default
-    assert sources[:7] == ["baseline"] * 7
-    assert sources[7:] == ["safe_default"] * 5
+        decisions.append(
+            sup.decide(Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0), fc))
+    # step 0 measured, steps 1-6 estimated from the model, then the safe default, which
+    # goes on from the model's estimate (tests/reliability/test_safe_default.py)
+    assert [d.source for d in decisions[:7]] == ["baseline"] * 7
+    assert [d.source for d in decisions[7:]] == ["safe_default"] * 5
+    assert all(d.status_detail.startswith("fridge model estimate") for d in decisions[7:])
+    assert all(d.command.u_s == 0 for d in decisions[7:])
+    # a reading back on both sensors ends it at once
+    back = sup.decide(Observation(k=12, time=exo.times[12], t_fr_c=2.0, e_bat_wh=4000.0), fc)
+    assert back.source == "baseline" and not back.estimated_state
 
 
 def test_forecast_holes_and_short_forecasts_are_repaired(exo, baseline):

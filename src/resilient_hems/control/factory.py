@@ -112,4 +112,5 @@ def _mpc(cfg: ScenarioConfig, model: ControllerModel, solve: SolveFactory | None
     if cfg.faults.solver_failure_rate > 0:
         chosen = failing(chosen, cfg.faults)
     return MPCController(model=model, solve=chosen, fallback=BaselineController(model),
-                         fast_factor=cfg.battery.fast_charge_factor)
+                         fast_factor=cfg.battery.fast_charge_factor,
+                         solve_deadline_s=cfg.controller.solve_deadline_s)
