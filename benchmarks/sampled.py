@@ -8,11 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.factory import variant_config
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
-
-OVERRIDES = {"mpc": {}, "mpc_paper": {"weights": "paper", "controller_model": "paper"}}
-"""The controller settings of the bench's compared cases."""
 
 
 def sampled_horizons(bench_json: Path, case: str
@@ -23,8 +21,8 @@ def sampled_horizons(bench_json: Path, case: str
     comp = next((c for c in result["comparisons"] if c["case"] == case), None)
     if comp is None:
         raise SystemExit(f"{bench_json} has no comparison for case {case!r}")
-    cfg = ScenarioConfig().updated(controller=OVERRIDES[case],
-                                   simulation={"days": float(result["scenario"]["days"])})
+    days = float(result["scenario"]["days"])
+    cfg = variant_config(ScenarioConfig().updated(simulation={"days": days}), case)
     exo = build_exogenous(cfg)
     model = controller_model(cfg)
     n = model.n
