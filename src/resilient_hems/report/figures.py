@@ -18,7 +18,8 @@ from resilient_hems.config import ScenarioConfig
 from resilient_hems.exogenous import Exogenous
 
 
-def _save(fig: plt.Figure, path: Path) -> None:
+def save_figure(fig: plt.Figure, path: Path) -> None:
+    """Write ``fig`` to ``path`` under a temporary name and a rename, then close it."""
     fig.tight_layout()
     tmp = path.with_name(f".{path.stem}.tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -54,7 +55,7 @@ def fridge_and_battery(ts: pd.DataFrame, cfg: ScenarioConfig, title: str, path: 
     ax2.set_ylabel("battery energy [Wh]")
     ax2.legend(loc="upper right")
     _time_axis(ax2)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def secondary_served(ts: pd.DataFrame, title: str, path: Path) -> None:
@@ -69,7 +70,7 @@ def secondary_served(ts: pd.DataFrame, title: str, path: Path) -> None:
     ax.set_title(title)
     ax.legend(loc="upper right")
     _time_axis(ax)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def violation_over_time(runs: dict[str, pd.DataFrame], cfg: ScenarioConfig, path: Path) -> None:
@@ -82,7 +83,7 @@ def violation_over_time(runs: dict[str, pd.DataFrame], cfg: ScenarioConfig, path
     ax.set_ylabel("violation of the 0–4 °C band [°C]")
     ax.legend(loc="upper right")
     _time_axis(ax)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def daily_secondary_demand(exo: Exogenous, step_s: int, path: Path) -> None:
@@ -95,7 +96,7 @@ def daily_secondary_demand(exo: Exogenous, step_s: int, path: Path) -> None:
     ax.set_ylabel("secondary demand [W]")
     ax.set_xticks(range(0, 25, 3))
     ax.grid(alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def inputs(exo: Exogenous, step_s: int, path: Path) -> None:
@@ -111,7 +112,7 @@ def inputs(exo: Exogenous, step_s: int, path: Path) -> None:
     ax2.set_ylabel("temperature [°C]")
     ax2.legend(loc="upper right")
     _time_axis(ax2)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def reproduction_figures(

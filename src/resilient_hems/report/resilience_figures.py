@@ -14,15 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from resilient_hems.report.figures import save_figure
+
 _MONTHS = ("Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec")
 
-
-def _save(fig: plt.Figure, path: Path) -> None:
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
 
 
 def resiliency_vs_cost(table: Sequence[Mapping[str, Any]], controllers: Sequence[str],
@@ -52,7 +47,7 @@ def resiliency_vs_cost(table: Sequence[Mapping[str, Any]], controllers: Sequence
     if ax.lines:  # none when no window ran
         ax.legend(fontsize=8, loc="lower right")
     ax.set_title("Resiliency against cost (every outage start in the year)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def month_size_heatmap(by_month: Mapping[str, Mapping[str, Mapping[str, float | None]]],

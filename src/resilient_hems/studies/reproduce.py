@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +35,7 @@ from resilient_hems.results import (
 )
 from resilient_hems.sim.loop import Progress
 from resilient_hems.studies.scenario import run_scenario
-from resilient_hems.studies.workers import manager, process_pool
+from resilient_hems.studies.workers import run_parallel
 
 PAPER_TABLE = {
     "baseline": {"fridge_violation_h_per_day": 7.1250, "secondary_not_served_pct": 57.0},
@@ -129,39 +128,6 @@ def _remove_foreign(out: Path, config_toml: str) -> list[str]:
     return removed
 
 
-def _run_in_worker(
-    cfg: ScenarioConfig, variant: str, exo: Exogenous, out: Path, queue: Any
-) -> tuple[dict[str, Any], str]:
-    every = max(exo.n_steps // 100, 1)
-
-    def report(k: int, n: int) -> None:
-        if k % every == 0 or k == n:
-            queue.put((variant, k))
-
-    return run_variant(cfg, variant, exo, out, report)
-
-
-def _run_parallel(
-    cfg: ScenarioConfig,
-    variants: tuple[str, ...],
-    exo: Exogenous,
-    out: Path,
-    bars: dict[str, Progress],
-    workers: int,
-) -> dict[str, tuple[dict[str, Any], str]]:
-    with manager() as shared, process_pool(workers) as pool:
-        queue = shared.Queue()
-        futures = {v: pool.submit(_run_in_worker, cfg, v, exo, out, queue) for v in variants}
-        pending = set(futures.values())
-        while pending:
-            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                name, k = queue.get()
-                if name in bars:
-                    bars[name](k, exo.n_steps)
-        return {name: f.result() for name, f in futures.items()}
-
-
 Notes = Callable[[str], None]
 
 
@@ -187,7 +153,8 @@ def reproduce(
     write_timeseries(out / "inputs.csv", inputs_frame(exo))
     bars = {} if progress is None else {v: progress(v, exo.n_steps) for v in variants}
     if workers > 1 and len(variants) > 1:
-        done = _run_parallel(cfg, variants, exo, out, bars, workers)
+        done = run_parallel(run_variant, {v: (cfg, v, exo, out) for v in variants}, workers,
+                            bars, exo.n_steps)
     else:
         done = {v: run_variant(cfg, v, exo, out, bars.get(v)) for v in variants}
     for v in variants:

@@ -20,7 +20,6 @@ import hashlib
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,7 @@ from resilient_hems.results import (
 from resilient_hems.sim.loop import Progress
 from resilient_hems.sim.record import Col
 from resilient_hems.studies.scenario import run_scenario
-from resilient_hems.studies.workers import manager, process_pool
+from resilient_hems.studies.workers import run_parallel
 from resilient_hems.systems import PAPER_SIZES, System
 
 ProgressFactory = Callable[[str, int], Progress]
@@ -190,31 +189,6 @@ def execute_run(out: Path, run: SizingRun, progress: Progress | None = None) -> 
     write_json(marker, {"size": run.size, "controller": run.controller,
                         "config_toml": _run_toml(run), "metrics": metrics})
     return metrics
-
-
-def _execute_in_worker(out: Path, run: SizingRun, n_steps: int, queue: Any) -> dict[str, Any]:
-    every = max(n_steps // 100, 1)  # about 100 updates a run: a queue put costs ~0.1 ms
-
-    def report(k: int, n: int) -> None:
-        if k % every == 0 or k == n:
-            queue.put((run.key, k))
-
-    return execute_run(out, run, report)
-
-
-def _execute_parallel(out: Path, runs: list[SizingRun], n_steps: int,
-                      bars: dict[str, Progress], workers: int) -> dict[str, dict[str, Any]]:
-    with manager() as shared, process_pool(workers) as pool:
-        queue = shared.Queue()
-        futures = {r.key: pool.submit(_execute_in_worker, out, r, n_steps, queue) for r in runs}
-        pending = set(futures.values())
-        while pending:
-            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                key, k = queue.get()
-                if key in bars:
-                    bars[key](k, n_steps)
-        return {key: f.result() for key, f in futures.items()}
 
 
 def sizing_row(run: SizingRun, system: System, metrics: Mapping[str, Any]) -> dict[str, Any]:
@@ -406,7 +380,8 @@ def run_sizing(
     # then fill the workers' idle time at the end instead of an MPC run starting last
     todo.sort(key=lambda r: VARIANTS[r.controller].kind == "baseline")
     if workers > 1 and len(todo) > 1:
-        metrics.update(_execute_parallel(out, todo, n, bars, workers))
+        metrics.update(run_parallel(execute_run, {r.key: (out, r) for r in todo}, workers,
+                                    bars, n))
     else:
         metrics.update({r.key: execute_run(out, r, bars.get(r.key)) for r in todo})
     rows = [sizing_row(r, sizes[r.size], metrics[r.key]) for r in runs]

@@ -15,8 +15,12 @@ import multiprocessing as mp
 import os
 import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Mapping
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing.managers import SyncManager
+from typing import Any
+
+Progress = Callable[[int, int], None]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -46,3 +50,33 @@ def manager() -> SyncManager:
     m = SyncManager(ctx=mp.get_context("fork"))
     m.start(die_with_parent)
     return m
+
+
+def run_parallel(fn: Callable[..., Any], jobs: Mapping[str, tuple[Any, ...]], workers: int,
+                 bars: Mapping[str, Progress], total: int) -> dict[str, Any]:
+    """``fn(*args, progress)`` for every job in ``workers`` processes that die with this one;
+    a worker's ``progress(k, n)`` moves the job's bar in ``bars`` (about 100 updates a job
+    out of ``total`` steps: a queue put costs about 0.1 ms). The results by job key."""
+    with manager() as shared, process_pool(workers) as pool:
+        queue = shared.Queue()
+        futures = {key: pool.submit(_reporting, fn, key, args, queue, total)
+                   for key, args in jobs.items()}
+        pending = set(futures.values())
+        while pending:
+            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                key, k = queue.get()
+                if key in bars:
+                    bars[key](k, total)
+        return {key: f.result() for key, f in futures.items()}
+
+
+def _reporting(fn: Callable[..., Any], key: str, args: tuple[Any, ...], queue: Any,
+               total: int) -> Any:
+    every = max(total // 100, 1)
+
+    def report(k: int, n: int) -> None:
+        if k % every == 0 or k == n:
+            queue.put((key, k))
+
+    return fn(*args, report)
