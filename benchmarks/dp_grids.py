@@ -32,6 +32,7 @@ GRIDS = {
     "0.1C x 1.25Wh in +-200Wh of 0.2C x 20Wh, no refinement (shipped at 215fa27)":
         DPGrid(refine=None),
     "shipped: the same, refined 0.25Wh in +-300Wh": DPGrid(),
+    "shipped grid on the numpy passes (the solver before the kernels)": DPGrid(kernel="numpy"),
     "refinement 0.5Wh": DPGrid(refine=RefineGrid(e_step_wh=0.5)),
     "refinement +-150Wh": DPGrid(refine=RefineGrid(half_width_wh=150.0)),
     "guide 0.2C x 40Wh": DPGrid(guide=(0.2, 40.0)),

@@ -246,7 +246,7 @@ class ControllerConfig(Section):
         "eta_con = 1 and no inverter loss, as printed (a plan that empties the modelled "
         "battery then empties the real one early)",
     )
-    solver: Literal["dp", "hybrid", "milp"] = Field(
+    solver: Literal["dp", "dp_numpy", "hybrid", "milp"] = Field(
         "dp",
         description="dp = exact dynamic programme on a grid; hybrid = DP plan as MIP start, "
         "HiGHS proves the gap; milp = HiGHS alone",

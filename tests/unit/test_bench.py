@@ -95,7 +95,7 @@ def test_parse_cases_and_options_reject_unknown_names() -> None:
     assert parse_cases(None) == CASES
     assert parse_cases("mpc, baseline") == ("mpc", "baseline")
     assert parse_cases("mpc_hybrid") == ("mpc_hybrid",)  # extra case, only when named
-    assert "mpc_hybrid" not in CASES
+    assert "mpc_hybrid" not in CASES and "mpc_numpy" not in CASES
     with pytest.raises(ValueError, match="unknown bench case"):
         parse_cases("mpc,nonsense")
     with pytest.raises(ValueError, match="unknown bench case"):
@@ -119,13 +119,16 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     _no_nan(text)
     data = json.loads(text)
     for key in ("commit", "machine", "versions", "cases", "comparisons", "quality",
-                "every_solve", "targets", "options"):
+                "every_solve", "targets", "options", "kernels"):
         assert key in data
     assert data["machine"]["cpu_count"] >= 1
     for dist in ("highspy", "pulp"):
         assert data["versions"][dist]
     names = {c["name"] for c in data["cases"]}
-    assert {"mpc", "mpc_paper", "baseline", "mpc_1day_reference"} <= names
+    assert {"mpc", "mpc_paper", "mpc_size_f", "mpc_1mwh", "baseline",
+            "mpc_1day_reference"} <= names
+    assert set(data["kernels"]["entry_points"]) == {"reachable_rows", "backward_2d",
+                                                   "forward_2d", "backward_1d", "forward_1d"}
     required = ("name", "solve_time_median_s", "solve_time_p95_s", "solve_time_max_s",
                 "closed_loop_s", "max_gap", "n_time_limit", "n_fallbacks")
     for case in data["cases"]:
@@ -139,20 +142,29 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     mpc = next(c for c in data["cases"] if c["name"] == "mpc")
     assert mpc["max_gap"] is not None  # measured against the best J found on the sample
     comps = {c["case"]: c for c in data["comparisons"]}
-    assert set(comps) == {"mpc", "mpc_paper"}
+    assert set(comps) == {"mpc", "mpc_paper", "mpc_size_f"}
+    big = next(c for c in data["cases"] if c["name"] == "mpc_1mwh")
+    assert big["dp_grid"]["coarsened"] and big["dp_grid"]["full_range_cells"] == 432
+    assert not mpc["dp_grid"]["coarsened"]
     for comp in comps.values():
         assert set(comp["stats"]) == {"shipped", "dp_fine", "reference", "pulp_highs",
-                                      "pulp_cbc"}
-        assert comp["ratio_median_time"]["pulp_highs"] > 0
-        assert comp["ratio_median_time"]["pulp_cbc"] > 0
+                                      "pulp_cbc", "dp_numpy", "highs_lp"}
+        for method in ("pulp_highs", "pulp_cbc", "dp_numpy", "highs_lp"):
+            assert comp["ratio_median_time"][method] > 0
         for s in comp["samples"]:
             assert s["best_bound"] is not None
             # every solver's replayed objective respects the best dual bound
-            for key in ("shipped", "dp_fine", "reference", "pulp_highs", "pulp_cbc"):
+            for key in ("shipped", "dp_fine", "reference", "pulp_highs", "pulp_cbc",
+                        "dp_numpy"):
                 j = s[key]["objective"]
                 if j is not None:
                     assert j >= s["best_bound"] - 1e-6 * abs(s["best_bound"]), key
                     assert j >= s["best_objective"], key  # the best J is the least J
+            # the numpy passes make the same plan; the LP relaxation bounds every plan
+            assert s["dp_numpy"]["objective"] == s["shipped"]["objective"]
+            assert s["highs_lp"]["objective"] is None
+            assert s["highs_lp"]["bound"] <= s["best_objective"] + 1e-6 * abs(
+                s["best_objective"])
     q = data["quality"]
     assert set(q["checks"]) == {"fridge_violation_match", "secondary_not_served_match",
                                 "objective_within_guarantee"}

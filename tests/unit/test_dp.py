@@ -526,7 +526,7 @@ def test_interpolation_at_a_windows_last_node_is_that_nodes_value():
     """A successor that lands exactly on the last node (a charge clipped at e_hi) must read
     that node even when its neighbour is infeasible: a + 1 * (b - a) with a = 1e30 cancels
     to 0 in floating point."""
-    from resilient_hems.control.mpc.dp import _interp as interp_2d
+    from resilient_hems.control.mpc.dpgrid import interp as interp_2d
     from resilient_hems.control.mpc.refine import _interp as interp_1d
 
     assert interp_1d(np.array([1e30, -5000.0]), 1.0) == -5000.0

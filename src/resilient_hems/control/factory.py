@@ -18,7 +18,7 @@ from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.base import Controller
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
-from resilient_hems.control.mpc.dp import WarmDP, solve_dp
+from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
 from resilient_hems.control.mpc.faulty import failing
 from resilient_hems.control.mpc.hybrid import solve_hybrid
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
@@ -45,6 +45,8 @@ VARIANTS = MappingProxyType({v.name: v for v in (
             "the paper's formulation exactly: its weights and its lossless model"),
     Variant("mpc_hybrid", "mpc", {"solver": "hybrid"},
             "the default MPC with the DP's plan as HiGHS's MIP start"),
+    Variant("mpc_numpy", "mpc", {"solver": "dp_numpy"},
+            "the default MPC on the DP's numpy passes (the solver before the compiled kernels)"),
 )})
 """Every named controller, by name."""
 
@@ -97,8 +99,9 @@ def cold_solve(cfg: ScenarioConfig, kind: str) -> Solve:
 
 def _default_solve(cfg: ScenarioConfig, model: ControllerModel, warm: bool = True) -> Solve:
     c = cfg.controller
-    if c.solver == "dp":
-        return WarmDP(model) if warm else partial(solve_dp, model)
+    if c.solver in ("dp", "dp_numpy"):
+        grid = DPGrid(kernel="numpy") if c.solver == "dp_numpy" else DPGrid()
+        return WarmDP(model, grid) if warm else partial(solve_dp, model, grid=grid)
     milp = MILPSolver(
         model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
                            threads=c.threads)

@@ -68,9 +68,13 @@ for the secondary schedule, not for the compressor's (a plan that should shift a
 run to afford a fan-and-light step keeps that error). ``hems bench`` measures what is left
 against HiGHS and a grid 4x finer.
 
-Speed (a 144-step solve takes about 25 ms warm-started, 45 ms with the guide pass, in
-plain numpy on one core, refinement included):
+Speed (a 144-step solve takes a few milliseconds warm-started, refinement included, on
+one core: ``hems bench`` measures it; the same passes in plain numpy, ``DPGrid.kernel =
+"numpy"``, take about 25 ms):
 
+* The passes run as compiled loops (``dpkernels``, numba, cached on disk) that compute the
+  same numbers in the same order as the numpy passes (``dpnumpy``); the structure below is
+  what makes either fast.
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
   interpolation along T is a row gather of S and of its row differences per (k, u_fr),
   shared by all actions with that ``u_fr``.
@@ -85,7 +89,9 @@ plain numpy on one core, refinement included):
 
 Grid (``DPGrid``)
 -----------------
-E: uniform on [e_lo, e_hi], step ``e_step_wh`` (shrunk so that it divides the range).
+E: uniform on [e_lo, e_hi], step ``e_step_wh`` (shrunk so that it divides the range);
+a pass stores only its windows of it (``dpgrid``), and a full-range pass has at most
+``max_e_cells`` cells (its spacing widened for a large battery).
 T: ``t_step_c`` on [t_lo, t_hi + t_fine_margin_c] (with t_hi a node) and ``t_coarse_step_c``
 above, up to the first node >= max(T0, max T_house). Since a + d = 1 and b_on <= 0, T' is a
 convex combination of T and T_house minus cooling, so T' <= max(T, max T_house): no
@@ -93,19 +99,36 @@ successor of a grid state lies above the grid and nothing is clamped at the top.
 the band the fridge is cooled whenever it can be (the slack term dominates every other
 term) and V is close to linear in T there, so a coarse spacing loses little; set
 ``t_coarse_step_c = t_step_c`` for a uniform grid. Below t_lo nothing is feasible.
+
+Modules: ``dpgrid`` (grid, actions, stages, windows), ``dpkernels`` and ``dpnumpy`` (the
+passes), ``refine`` (the refinement), ``dpcore`` (what they share); this one runs a solve.
 """
 
 from __future__ import annotations
 
-import bisect
-import math
 import time
 from dataclasses import dataclass, replace
-from typing import Literal
 
 import numpy as np
 
-from resilient_hems.control.mpc.dpcore import TOL_E, Action, lerp, shift, successor
+from resilient_hems.control.mpc import dpkernels as kern
+from resilient_hems.control.mpc import dpnumpy
+from resilient_hems.control.mpc.dpcore import SNAP_2D, Action, ActionTable
+from resilient_hems.control.mpc.dpgrid import (
+    DEFAULT_GRID,
+    DPGrid,
+    EWindows,
+    Kernel,
+    Stages,
+    action_table,
+    check,
+    full_windows,
+    interp,
+    locate_t,
+    stages,
+    tube_windows,
+)
+from resilient_hems.control.mpc.dpgrid import actions as _actions  # noqa: F401 (tests)
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
@@ -114,352 +137,30 @@ from resilient_hems.control.mpc.problem import (
     simulate_model,
 )
 from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
+from resilient_hems.control.mpc.refine import compiled_passes as warm_refine
 from resilient_hems.messages import SolveStatus
-from resilient_hems.models.fridge import next_temperature_c
 
-_BIG = 1e30  # value of an infeasible successor (finite, so the arithmetic stays clean)
-_TOL_T = 1e-9  # the tolerances of simulate_model's feasibility test (TOL_E: dpcore)
-_TOL_G = 1e-12
-_SNAP = 1e-6  # E shifts this close to a whole number of cells are taken as whole
-
-
-@dataclass(frozen=True)
-class DPGrid:
-    """Grid of the dynamic programme.
-
-    ``t_step_c`` is the temperature spacing on [t_lo, t_hi + t_fine_margin_c]; above it the
-    spacing is ``t_coarse_step_c`` (up to max(T0, max T_house), which bounds every reachable
-    temperature). ``e_step_wh`` is the battery spacing.
-
-    With ``guide`` = (t_step_c, e_step_wh) the solve takes two passes: a guide pass on that
-    coarser grid over the whole battery range, then a pass on this grid restricted to a tube
-    of +- ``tube_half_width_wh`` around the guide plan's battery trajectory (cells outside
-    the tube count as infeasible, so the plan is always a feasible one of this grid, and the
-    better of the two plans is returned). With ``guide = None`` one pass covers the whole
-    range, with the spacing widened where more than ``max_e_cells`` cells would be needed.
-    ``dtype`` is the float type of the value arrays: float32 is about twice as fast and,
-    with the offsets described in the module docstring, resolves the objective to ~1e-4
-    near good states. ``refine`` re-solves the secondary schedule and charge modes of the
-    plan on a fine battery grid with its compressor schedule fixed (``refine``); None
-    skips it.
-    """
-
-    t_step_c: float = 0.1
-    e_step_wh: float = 1.25
-    t_fine_margin_c: float = 0.5
-    t_coarse_step_c: float = 4.0
-    dtype: Literal["float32", "float64"] = "float32"
-    guide: tuple[float, float] | None = (0.2, 20.0)
-    tube_half_width_wh: float = 200.0
-    max_e_cells: int = 432  # 5400 - 1080 Wh at 10 Wh; beyond it the spacing grows
-    refine: RefineGrid | None = DEFAULT_REFINE
-
-    def __post_init__(self) -> None:
-        for name in ("t_step_c", "e_step_wh", "t_coarse_step_c", "tube_half_width_wh"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"DPGrid.{name} must be positive, got {getattr(self, name)}")
-        if self.guide is not None and not (
-            len(self.guide) == 2 and all(x > 0 for x in self.guide)
-        ):
-            raise ValueError(
-                f"DPGrid.guide must be None or two positive spacings, got {self.guide!r}"
-            )
-        if self.max_e_cells < 1:
-            raise ValueError(f"DPGrid.max_e_cells must be >= 1, got {self.max_e_cells}")
-        if not self.t_fine_margin_c >= 0:
-            raise ValueError(f"DPGrid.t_fine_margin_c must be >= 0, got {self.t_fine_margin_c}")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"DPGrid.dtype must be 'float32' or 'float64', got {self.dtype!r}")
-
-
-def _t_grid(model: ControllerModel, grid: DPGrid, top: float) -> np.ndarray:
-    """Nodes on [t_lo, top]: fine up to t_hi + margin (t_hi is a node), coarse above."""
-    lo, hi, h = model.t_lo_c, model.t_hi_c, grid.t_step_c
-    n_band = max(1, math.ceil((hi - lo) / h - 1e-9))
-    band = lo + (hi - lo) * np.arange(n_band + 1) / n_band
-    band[-1] = hi
-    nodes = [band]
-    if top > hi + 1e-12:
-        n_fine = math.ceil((min(top, hi + grid.t_fine_margin_c) - hi) / h - 1e-9)
-        nodes.append(hi + h * np.arange(1, n_fine + 1))
-        last = hi + h * n_fine
-        if top > last + 1e-12:
-            n_coarse = math.ceil((top - last) / grid.t_coarse_step_c - 1e-9)
-            nodes.append(last + grid.t_coarse_step_c * np.arange(1, n_coarse + 1))
-    return np.concatenate(nodes)
-
-
-def _check(model: ControllerModel, inputs: HorizonInputs) -> None:
-    w = model.weights
-    limit = w.battery * model.battery.eta_charge * model.battery.charge_limit_wh
-    if w.gamma > limit * (1 + 1e-12):
-        raise ValueError(
-            "solve_dp assumes that storing usable PV is never worse than spilling it, which "
-            f"needs weights.gamma <= weights.battery * eta_charge * E_c = {limit:g}; got "
-            f"weights.gamma = {w.gamma:g}. Use the MILP for these weights."
-        )
-    if model.n < 1:
-        raise ValueError(f"horizon N must be >= 1, got {model.n}")
-    for name in ("pv_wh", "t_house_c", "secondary_wh"):
-        if len(getattr(inputs, name)) < model.n:
-            raise ValueError(f"inputs.{name} has fewer than N = {model.n} entries")
-
-
-def _actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[Action]]:
-    """The distinct actions of every stage that pass the step limits on Gamma."""
-    w, n, unit = model.weights, model.n, model.battery.charge_limit_wh
-    normal = min(1.0, model.gamma_max) * unit
-    fast_cap = model.gamma_max * unit
-    b, eta_inv = model.battery, model.eta_inverter
-    eta_c, eta_d = b.eta_charge, b.eta_discharge
-    g_min, dis_max = model.gamma_min - _TOL_G, model.battery.discharge_limit_wh + TOL_E
-    pv_all = np.asarray(inputs.pv_wh, dtype=float)[:n].tolist()
-    sec_all = np.asarray(inputs.secondary_wh, dtype=float)[:n].tolist()
-    out = []
-    for k in range(n):
-        pv, sec = pv_all[k], sec_all[k]
-        reward = w.secondary * (n - k)
-        acts = []
-        for u_fr in (0, 1):
-            for u_s in (0, 1) if sec > 0 else (0,):
-                load = u_fr * model.fridge.energy_on_wh + u_s * sec
-                net = pv - load / eta_inv
-                if net < 0:
-                    gamma = net / unit
-                    if gamma < g_min or -net > dis_max:
-                        continue
-                    modes = [(False, normal, net / eta_d, gamma)]
-                else:
-                    modes = [(False, normal, eta_c * min(net, normal), min(net, normal) / unit)]
-                    if net > normal and fast_cap > normal:
-                        c = min(net, fast_cap)
-                        modes.append((True, fast_cap, eta_c * c, c / unit))
-                for fast, cap, delta, gamma in modes:
-                    cost = w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0) - reward * u_s
-                    acts.append((u_fr, u_s, fast, net, cap, delta, cost))
-        out.append(acts)
-    return out
+__all__ = ["DPGrid", "WarmDP", "refine_plan", "solve_dp", "warm_up_kernels"]
 
 
 @dataclass
-class _Stages:
-    """What every pass shares: the T grid and its successors, the actions, the offsets."""
+class _Problem:
+    """One solve's data shared by its passes: the actions, as arrays (for the kernels) and,
+    for the numpy passes, as lists."""
 
     model: ControllerModel
     inputs: HorizonInputs
-    dtype: np.dtype
-    tg: np.ndarray
-    t_idx: np.ndarray  # (n, 2, nt): cell of the T successor of each row per (k, u_fr)
-    t_wt: np.ndarray  # its interpolation weight
-    first_ok: np.ndarray  # (n, 2): first row whose successor stays above t_lo
-    slack: np.ndarray  # (n, nt): slack cost of landing on each row from stage k
-    rows: np.ndarray  # (n + 1, 2): reachable rows per stage
-    acts: list[list[Action]]
-    has_u: list[list[bool]]
-    offsets: list[float]  # O_k of the module docstring
+    table: ActionTable
+    has_u: np.ndarray  # (N, 2): whether stage k has an action with u_fr = 0, 1
+    acts: list[list[Action]] | None
+    par: np.ndarray
 
 
-@dataclass(frozen=True)
-class _EWindows:
-    """Battery grid of one pass: nodes e_lo + step_wh * c, c = 0..cells; stage k holds
-    the columns lo[k]..hi[k]."""
-
-    step_wh: float
-    cells: int
-    lo: np.ndarray
-    hi: np.ndarray
-
-
-def _stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
-            acts: list[list[Action]]) -> _Stages:
-    n, w = model.n, model.weights
-    t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
-    sec_on = np.asarray(inputs.secondary_wh, dtype=float)[:n] > 0
-    t0 = float(inputs.t_fr0_c)
-    dt = np.dtype(grid.dtype)
-    tg = _t_grid(model, grid, max(t0, float(t_house.max())))
-    nt = len(tg)
-    tp = next_temperature_c(tg[None, None, :], np.arange(2.0)[None, :, None],
-                            t_house[:, None, None], model.fridge)
-    pos = np.clip(tp, tg[0], tg[-1])
-    t_idx = np.clip(np.searchsorted(tg, pos, side="right") - 1, 0, nt - 2)
-    t_wt = ((pos - tg[t_idx]) / (tg[t_idx + 1] - tg[t_idx])).astype(dt)
-    t_ok = tp >= model.t_lo_c - _TOL_T
-    first_ok = np.where(t_ok.any(axis=2), t_ok.argmax(axis=2), nt)  # tp increases with T
-    slack = (w.zeta * model.time_weights[:, None] * np.maximum(tg - model.t_hi_c, 0.0)
-             ).astype(dt)
-    has_u = [[any(a[0] == u for a in stage) for u in (0, 1)] for stage in acts]
-    # reachable rows per stage (closed under the dynamics)
-    rows = np.empty((n + 1, 2), dtype=int)
-    i0 = min(max(bisect.bisect_right(tg.tolist(), t0) - 1, 0), nt - 2)
-    rows[0] = (i0, i0 + 1)
-    for k in range(n):
-        r0, r1 = rows[k]
-        lo_i, hi_i = nt, -1
-        for u in (0, 1):
-            fr = max(r0, first_ok[k, u])
-            if fr <= r1 and has_u[k][u]:
-                lo_i = min(lo_i, t_idx[k, u, fr])
-                hi_i = max(hi_i, t_idx[k, u, r1] + 1)
-        rows[k + 1] = (lo_i, hi_i) if hi_i >= 0 else (r0, r1)
-    offsets = np.where(sec_on, -w.secondary * model.time_weights, 0.0).tolist()
-    return _Stages(model, inputs, dt, tg, t_idx, t_wt, first_ok, slack, rows, acts, has_u,
-                   offsets)
-
-
-def _full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> _EWindows:
-    span = model.battery.e_hi_wh - model.battery.e_lo_wh
-    cells = max(1, min(math.ceil(span / step_wh - 1e-9), max_cells))
-    n1 = model.n + 1
-    return _EWindows(span / cells, cells, np.zeros(n1, dtype=int), np.full(n1, cells))
-
-
-def _tube_windows(model: ControllerModel, step_wh: float, half_wh: float,
-                  e_path: np.ndarray) -> _EWindows:
-    """Columns within +- half_wh of the battery path (E(0), E(1), ..., E(N))."""
-    span = model.battery.e_hi_wh - model.battery.e_lo_wh
-    cells = max(1, math.ceil(span / step_wh - 1e-9))
-    he = span / cells
-    x = (np.asarray(e_path, dtype=float) - model.battery.e_lo_wh) / he
-    lo = np.clip(np.floor(x - half_wh / he), 0, cells - 1).astype(int)
-    hi = np.clip(np.ceil(x + half_wh / he), lo + 1, cells).astype(int)
-    return _EWindows(he, cells, lo, hi)
-
-
-def _backward(st: _Stages, ew: _EWindows) -> list[np.ndarray]:
-    """S_k on every stage's window (module docstring); cells outside a window are
-    infeasible for the pass."""
-    model, n, dt = st.model, st.model.n, st.dtype
-    w = model.weights
-    he, m_e, lo, hi = ew.step_wh, ew.cells, ew.lo, ew.hi
-    b = model.battery
-    e_nodes = b.e_lo_wh + he * np.arange(m_e + 1)
-    gamma_clip = (b.e_hi_wh - e_nodes) / (b.eta_charge * b.charge_limit_wh)
-    clip_base = w.gamma * gamma_clip + w.fast * np.maximum(gamma_clip - 1.0, 0.0)
-
-    def e_term(k: int) -> np.ndarray:
-        return (-w.battery * e_nodes[lo[k]:hi[k] + 1]).astype(dt)
-
-    stored: list[np.ndarray] = [np.empty((0, 0), dtype=dt)] * (n + 1)
-    r0, r1 = st.rows[n]
-    v = np.empty((r1 - r0 + 1, hi[n] - lo[n] + 1), dtype=dt)
-    v[:] = e_term(n)
-    v += st.slack[n - 1, r0:r1 + 1, None]
-    stored[n] = v
-    for k in range(n - 1, -1, -1):
-        r0, r1 = st.rows[k]
-        r0n = st.rows[k + 1, 0]
-        sn = stored[k + 1]
-        wn, wk = sn.shape[1], hi[k] - lo[k] + 1
-        dn = sn[1:] - sn[:-1]
-        best = np.full((r1 - r0 + 1, wk), _BIG, dtype=dt)
-        buf = np.empty_like(best)
-        dm = int(lo[k] - lo[k + 1])
-        reward = w.secondary * (n - k)
-        off_k = st.offsets[k]
-        clip_reaches = hi[k + 1] == m_e
-        for u in (0, 1):
-            fr = max(r0, st.first_ok[k, u])
-            if not st.has_u[k][u] or fr > r1:
-                continue
-            il = st.t_idx[k, u, fr:r1 + 1] - r0n
-            g = np.take(sn, il, axis=0)
-            corr = np.take(dn, il, axis=0)
-            corr *= st.t_wt[k, u, fr:r1 + 1, None]
-            g += corr
-            dg = g[:, 1:] - g[:, :-1]
-            bsub = best[fr - r0:]
-            nr = bsub.shape[0]
-            clips = []
-            for a in st.acts[k]:
-                if a[0] != u:
-                    continue
-                sh = shift(a[5], he, dm, wk, wn, _SNAP)
-                mm, f, j0, j1 = sh.whole, sh.frac, sh.first, sh.stop
-                c = a[6]  # the stage's offset O_k is subtracted once, below
-                if j1 > j0:
-                    dst = bsub[:, j0:j1]
-                    src = g[:, j0 + mm:j1 + mm]
-                    tmp = buf[:nr, :j1 - j0]
-                    if f > 0.0:
-                        np.multiply(dg[:, j0 + mm:j1 + mm], f, out=tmp)
-                        tmp += src
-                        if c != 0.0:
-                            tmp += c
-                        np.minimum(dst, tmp, out=dst)
-                    elif c != 0.0:
-                        np.add(src, c, out=tmp)
-                        np.minimum(dst, tmp, out=dst)
-                    else:
-                        np.minimum(dst, src, out=dst)
-                if sh.cells > 0.0 and clip_reaches:  # cells whose charge is clipped at e_hi
-                    clips.append((max(0, math.ceil(m_e - sh.cells - 1e-12)), -reward * a[1]))
-            if clips:
-                # clipped cells land on e_hi with Gamma = (e_hi - E) / (eta_c E_c)
-                j_min = max(min(jc for jc, _ in clips), int(lo[k]))
-                if j_min <= hi[k]:
-                    q = clip_base[j_min:hi[k] + 1].copy()
-                    q += [min([c for jc, c in clips if jc <= j] or [_BIG])
-                          for j in range(j_min, hi[k] + 1)]
-                    blk = bsub[:, j_min - lo[k]:]
-                    np.minimum(blk, g[:, m_e - lo[k + 1], None] + q.astype(dt)[None, :],
-                               out=blk)
-        best += e_term(k) - np.asarray(off_k, dtype=dt)
-        if k > 0:
-            best += st.slack[k - 1, r0:r1 + 1, None]
-        stored[k] = best
-    return stored
-
-
-def _forward(st: _Stages, ew: _EWindows, stored: list[np.ndarray]
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Decisions from the measured state: at each step the action minimising stage cost +
-    interpolated S_{k+1} at the exact successor."""
-    model, inputs, n = st.model, st.inputs, st.model.n
-    fr, e_lo, t_lo = model.fridge, model.battery.e_lo_wh, model.t_lo_c
-    unit = model.battery.charge_limit_wh
-    tgl = st.tg.tolist()
-    u_fr = np.zeros(n)
-    u_s = np.zeros(n)
-    fast = np.zeros(n, dtype=bool)
-    feasible = True
-    t_cur, e_cur = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
-    th_l = np.asarray(inputs.t_house_c, dtype=float)[:n].tolist()
-    idle = _idle_actions(model, inputs)
-    for k in range(n):
-        sn = stored[k + 1]
-        r0n, r1n = st.rows[k + 1]
-        t_next = (next_temperature_c(t_cur, 0, th_l[k], fr),
-                  next_temperature_c(t_cur, 1, th_l[k], fr))
-        t_pos = [_locate_t(tgl, tn, r0n, r1n) for tn in t_next]
-        best_key = None
-        choice = None
-        for a in st.acts[k]:
-            u = a[0]
-            en, cost, short = successor(model, a, e_cur, k)
-            viol = short / unit + max(t_lo - _TOL_T - t_next[u], 0.0)
-            cost += _interp(sn, t_pos[u], (en - e_lo) / ew.step_wh - ew.lo[k + 1])
-            key = (viol > 0.0, viol, cost)
-            if best_key is None or key < best_key:
-                best_key, choice = key, a
-        if choice is None:  # no action passes the step limits on Gamma / discharge
-            feasible = False
-            choice = idle[k]
-        else:
-            feasible &= not best_key[0]
-        u_fr[k], u_s[k], fast[k] = choice[0], choice[1], choice[2]
-        e_cur = successor(model, choice, e_cur, k)[0]
-        t_cur = t_next[choice[0]]
-    return u_fr, u_s, fast, feasible
-
-
-def _idle_actions(model: ControllerModel, inputs: HorizonInputs) -> list[Action]:
-    """Per step, the action with both loads off in normal mode (whether or not it passes
-    the step limits): what the forward pass takes where no action does."""
-    unit = model.battery.charge_limit_wh
-    normal = min(1.0, model.gamma_max) * unit
-    pv = np.asarray(inputs.pv_wh, dtype=float)[:model.n].tolist()
-    return [(0, 0, False, g, normal, 0.0, 0.0) for g in pv]
+def _problem(model: ControllerModel, inputs: HorizonInputs, kernel: Kernel) -> _Problem:
+    check(model, inputs)
+    table = action_table(model, inputs)  # the same for every pass: not grid-dependent
+    return _Problem(model, inputs, table, table.has_u(),
+                    table.lists() if kernel == "numpy" else None, kern.model_params(model))
 
 
 @dataclass
@@ -471,15 +172,53 @@ class _Pass:
     n_cols: int
 
 
-def _run_pass(st: _Stages, ew: _EWindows) -> _Pass:
+def _sweep_numpy(pb: _Problem, st: Stages, ew: EWindows
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, int]:
+    assert pb.acts is not None
+    stored = dpnumpy.backward(st, ew, pb.acts)
+    u_fr, u_s, fast, feasible = dpnumpy.forward(st, ew, stored, pb.acts)
+    return u_fr, u_s, fast, feasible, stored[0], sum(int(s.size) for s in stored)
+
+
+def _sweep_compiled(pb: _Problem, st: Stages, ew: EWindows
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, int]:
+    """Both passes in the kernels: all stages' values in one flat buffer."""
+    tab, par = pb.table, pb.par
+    model, inputs, n = st.model, st.inputs, st.model.n
+    lo, hi = ew.lo.astype(np.int64), ew.hi.astype(np.int64)
+    rows = st.rows.astype(np.int64)
+    base, n_rows, n_cols = kern.stage_layout(rows, lo, hi)
+    vals = np.empty(int(base[-1]), dtype=st.dtype)
+    scratch = (int(n_rows.max()), int(n_cols.max()))
+    g = np.empty(scratch, dtype=st.dtype)
+    kern.backward_2d(rows, st.first_ok.astype(np.int64), st.has_u,
+                     st.t_idx.astype(np.int64), st.t_wt, st.slack,
+                     np.asarray(st.offsets, dtype=np.float64), tab.start, tab.u_fr, tab.u_s,
+                     tab.delta, tab.cost, ew.step_wh, ew.cells, lo, hi, par, SNAP_2D, base,
+                     vals, g)
+    u_fr, u_s, fast = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
+    idle = np.asarray(inputs.pv_wh, dtype=np.float64)[:n]  # idle_actions' net
+    normal = min(1.0, model.gamma_max) * model.battery.charge_limit_wh
+    feasible = kern.forward_2d(
+        float(inputs.t_fr0_c), float(inputs.e_bat0_wh),
+        np.asarray(inputs.t_house_c, dtype=np.float64)[:n], st.tg, rows, lo, hi, ew.step_wh,
+        base, vals, tab.start, tab.u_fr, tab.u_s, tab.fast, tab.net, tab.cap, tab.cost, idle,
+        normal, par, u_fr, u_s, fast)
+    stage0 = vals[base[0]:base[1]].reshape(int(n_rows[0]), int(n_cols[0]))
+    return u_fr, u_s, fast, bool(feasible), stage0, int(vals.size)
+
+
+def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
     model, inputs = st.model, st.inputs
-    stored = _backward(st, ew)
-    u_fr, u_s, fast, feasible = _forward(st, ew, stored)
+    if kernel == "numpy":
+        u_fr, u_s, fast, feasible, stage0, n_states = _sweep_numpy(pb, st, ew)
+    else:
+        u_fr, u_s, fast, feasible, stage0, n_states = _sweep_compiled(pb, st, ew)
     gamma, t_fr, e_bat, ok = simulate_model(model, inputs, u_fr, u_s, fast)
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
-    v0 = _interp(stored[0], _locate_t(st.tg.tolist(), t0, r0, r1),
-                 (e0 - model.battery.e_lo_wh) / ew.step_wh - ew.lo[0])
+    v0 = interp(stage0, locate_t(st.tg.tolist(), t0, r0, r1),
+                (e0 - model.battery.e_lo_wh) / ew.step_wh - ew.lo[0])
     v0 += model.weights.battery * e0 + float(sum(st.offsets))
     plan = Plan(
         u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
@@ -487,14 +226,14 @@ def _run_pass(st: _Stages, ew: _EWindows) -> _Pass:
         status=SolveStatus.OPTIMAL if feasible and bool(ok.all()) else SolveStatus.INFEASIBLE,
         gap=0.0,
     )
-    return _Pass(plan, v0, sum(int(s.size) for s in stored), *stored[0].shape)
+    return _Pass(plan, v0, n_states, *stage0.shape)
 
 
 def _rank(p: _Pass) -> tuple[bool, float]:
     return (p.plan.status is not SolveStatus.OPTIMAL, p.plan.objective)
 
 
-def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGrid(),
+def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DEFAULT_GRID,
              guide_path: np.ndarray | None = None) -> Plan:
     """Minimise the MPC objective by dynamic programming (see the module docstring).
 
@@ -507,17 +246,19 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
     "n_t", "n_e": rows and columns of the chosen pass at stage 0, "from_guide": 1 if the
     guide pass's plan was the best one, "n_passes": passes run, "refined": 1 if the
     refinement (``grid.refine``) improved the plan, "refine_gain": the decrease in J it
-    brought}. ``status`` is "optimal",
-    or "infeasible" if at some step no action respects the hard limits (the plan then
-    takes the least violating action there).
+    brought, "full_e_step_wh": the E spacing a full-range pass used (wider than asked for
+    when the battery needs more than ``grid.max_e_cells`` cells; 0 if none ran)}.
+    ``status`` is "optimal", or "infeasible" if at some step no action respects the hard
+    limits (the plan then takes the least violating action there).
     """
     t_start = time.perf_counter()
-    _check(model, inputs)
-    acts = _actions(model, inputs)  # the same for every pass: they do not depend on the grid
-    st = _stages(model, inputs, grid, acts)
+    pb = _problem(model, inputs, grid.kernel)
+    st = stages(model, inputs, grid, pb.has_u)
+    full_step = 0.0
     if grid.guide is None:
-        best = _run_pass(st, _full_windows(model, grid.e_step_wh, grid.max_e_cells))
-        n_states, from_guide, n_passes = best.n_states, False, 1
+        windows = full_windows(model, grid.e_step_wh, grid.max_e_cells)
+        best = _run_pass(pb, st, windows, grid.kernel)
+        n_states, from_guide, n_passes, full_step = best.n_states, False, 1, windows.step_wh
     else:
         # a tube that binds (the plan runs along its edge) may hide a better plan: re-centre
         # it on a guide pass (if it followed a warm start), then on the plan, twice as wide
@@ -525,10 +266,11 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
         path, half, warm = guide_path, grid.tube_half_width_wh, guide_path is not None
         for _ in range(3):
             if path is None:
-                passes.append((True, _guide_pass(model, inputs, grid, acts)))
-                path = _battery_path(inputs, passes[-1][1].plan)
-            windows = _tube_windows(model, grid.e_step_wh, half, path)
-            tube = _run_pass(st, windows)
+                guide, full_step = _guide_pass(pb, grid)
+                passes.append((True, guide))
+                path = _battery_path(inputs, guide.plan)
+            windows = tube_windows(model, grid.e_step_wh, half, path)
+            tube = _run_pass(pb, st, windows, grid.kernel)
             passes.append((False, tube))
             tube_path = _battery_path(inputs, tube.plan)
             if not _binds(model, windows, tube_path):
@@ -541,8 +283,7 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
         n_states = sum(p.n_states for _, p in passes)
         n_passes = len(passes)
     plan = best.plan
-    refined = None if grid.refine is None else refine_plan(model, inputs, plan, grid.refine,
-                                                           acts)
+    refined = None if grid.refine is None else _refine(pb, plan, grid.refine, grid.kernel)
     if refined is not None:
         plan = refined
     plan.solve_time_s = time.perf_counter() - t_start
@@ -550,34 +291,38 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DPGri
                  "n_t": float(best.n_rows), "n_e": float(best.n_cols),
                  "from_guide": float(from_guide), "n_passes": float(n_passes),
                  "refined": float(refined is not None),
-                 "refine_gain": best.plan.objective - plan.objective}
+                 "refine_gain": best.plan.objective - plan.objective,
+                 "full_e_step_wh": full_step}
     return plan
 
 
+def _refine(pb: _Problem, plan: Plan, refine: RefineGrid, kernel: Kernel) -> Plan | None:
+    if plan.status is not SolveStatus.OPTIMAL:
+        return None
+    windows = tube_windows(pb.model, refine.e_step_wh, refine.half_width_wh,
+                           _battery_path(pb.inputs, plan))
+    return refine_secondary(pb.model, pb.inputs, plan, pb.table, windows.lo, windows.hi,
+                            windows.step_wh, windows.cells, kernel)
+
+
 def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
-                refine: RefineGrid = DEFAULT_REFINE,
-                acts: list[list[Action]] | None = None) -> Plan | None:
+                refine: RefineGrid = DEFAULT_REFINE, kernel: Kernel = "numba") -> Plan | None:
     """``plan`` with its secondary schedule and charge modes re-solved on ``refine``'s
     battery grid and its compressor schedule kept (see ``refine``); None if that is not
     strictly better in exact J or ``plan`` is not feasible."""
     if plan.status is not SolveStatus.OPTIMAL:
         return None
-    if acts is None:
-        _check(model, inputs)
-        acts = _actions(model, inputs)
-    windows = _tube_windows(model, refine.e_step_wh, refine.half_width_wh,
-                            _battery_path(inputs, plan))
-    return refine_secondary(model, inputs, plan, acts, windows.lo, windows.hi,
-                            windows.step_wh, windows.cells)
+    return _refine(_problem(model, inputs, kernel), plan, refine, kernel)
 
 
-def _guide_pass(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
-                acts: list[list[Action]]) -> _Pass:
+def _guide_pass(pb: _Problem, grid: DPGrid) -> tuple[_Pass, float]:
+    """The guide pass and the E spacing it used."""
     assert grid.guide is not None
     g_t, g_e = grid.guide
     coarse = replace(grid, t_step_c=g_t, t_coarse_step_c=max(g_t, grid.t_coarse_step_c))
-    return _run_pass(_stages(model, inputs, coarse, acts),
-                     _full_windows(model, g_e, grid.max_e_cells))
+    windows = full_windows(pb.model, g_e, grid.max_e_cells)
+    st = stages(pb.model, pb.inputs, coarse, pb.has_u)
+    return _run_pass(pb, st, windows, grid.kernel), windows.step_wh
 
 
 def _battery_path(inputs: HorizonInputs, plan: Plan) -> np.ndarray:
@@ -585,13 +330,39 @@ def _battery_path(inputs: HorizonInputs, plan: Plan) -> np.ndarray:
     return np.concatenate(([float(inputs.e_bat0_wh)], plan.e_bat_wh))
 
 
-def _binds(model: ControllerModel, windows: _EWindows, path: np.ndarray) -> bool:
+def _binds(model: ControllerModel, windows: EWindows, path: np.ndarray) -> bool:
     """Whether the path comes within two cells of a tube edge that is not a battery limit."""
     x = (path - model.battery.e_lo_wh) / windows.step_wh
     lo, hi = windows.lo, windows.hi
     low = (lo > 0) & (x < lo + 2.0)
     high = (hi < windows.cells) & (x > hi - 2.0)
     return bool(np.any((low | high)[1:]))
+
+
+def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
+    """Compile the kernels for ``dtype`` values, or load them from numba's on-disk cache,
+    by running each once on a 3-step horizon of ``model``'s house; returns the seconds it
+    took (about 0.3 s from the cache; the first time on a machine, a compile of several
+    seconds). Done before a closed loop starts, so that no solve pays it against the
+    deadline; a second call in the same process costs nothing."""
+    t0 = time.perf_counter()
+    if dtype in _WARM:
+        return 0.0
+    m = replace(model, n=3)
+    b = m.battery
+    inp = HorizonInputs(0.5 * (m.t_lo_c + m.t_hi_c), 0.5 * (b.e_lo_wh + b.e_hi_wh),
+                        np.array([0.0, 3.0 * b.charge_limit_wh, 0.0]), np.full(3, 25.0),
+                        np.array([10.0, 0.0, 10.0]))
+    grid = replace(DEFAULT_GRID, dtype=dtype, guide=None)  # type: ignore[arg-type]
+    pb = _problem(m, inp, "numba")
+    windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
+    _sweep_compiled(pb, stages(m, inp, grid, pb.has_u), windows)
+    warm_refine(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
+    _WARM.add(dtype)
+    return time.perf_counter() - t0
+
+
+_WARM: set[str] = set()
 
 
 class WarmDP:
@@ -606,9 +377,11 @@ class WarmDP:
 
     max_t_offset_c = 0.5
 
-    def __init__(self, model: ControllerModel, grid: DPGrid = DPGrid()):
+    def __init__(self, model: ControllerModel, grid: DPGrid = DEFAULT_GRID):
         self.model, self.grid = model, grid
         self._last: Plan | None = None
+        if grid.kernel == "numba":
+            warm_up_kernels(model, grid.dtype)
 
     def __call__(self, inputs: HorizonInputs) -> Plan:
         plan = solve_dp(self.model, inputs, self.grid, self._guide(inputs))
@@ -629,24 +402,3 @@ class WarmDP:
             return None
         ahead = np.append(last.e_bat_wh[1:], last.e_bat_wh[-1]) + offset
         return np.concatenate(([e0], np.clip(ahead, m.battery.e_lo_wh, m.battery.e_hi_wh)))
-
-
-def _locate_t(tgl: list[float], t: float, r0: int, r1: int) -> tuple[int, float]:
-    """Local cell index and weight of temperature t in rows r0..r1 (clamped)."""
-    i = min(max(bisect.bisect_right(tgl, t) - 1, r0), r1 - 1)
-    wt = (t - tgl[i]) / (tgl[i + 1] - tgl[i])
-    return i - r0, min(max(wt, 0.0), 1.0)
-
-
-def _interp(v: np.ndarray, t_pos: tuple[int, float], x: float) -> float:
-    """Bilinear interpolation of a stage array at (t_pos, local E cell position x); a
-    position outside the array's columns (beyond rounding) is outside the pass: _BIG."""
-    last = v.shape[1] - 1
-    if x < -1e-6 or x > last + 1e-6:
-        return _BIG
-    i, wt = t_pos
-    j = min(max(math.floor(x), 0), last - 1)
-    we = min(max(x - j, 0.0), 1.0)
-    row0 = lerp(float(v[i, j]), float(v[i, j + 1]), we)
-    row1 = lerp(float(v[i + 1, j]), float(v[i + 1, j + 1]), we)
-    return lerp(row0, row1, wt)

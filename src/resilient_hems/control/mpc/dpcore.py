@@ -1,22 +1,87 @@
 """What the two dynamic programmes (``dp`` over fridge temperature and battery energy,
-``refine`` over battery energy alone) share: the action tuple, an action's exact battery
-successor, the column shift an action makes on a stage's window of the E grid, and
-interpolation that is exact at the nodes."""
+``refine`` over battery energy alone) share: the tolerances, the action, an action's exact
+battery successor, the column shift an action makes on a stage's window of the E grid, and
+interpolation that is exact at the nodes. The compiled kernels (``dpkernels``) read the
+same constants and step the battery the same way (``tests/unit/test_dp_kernels.py``)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
 
 from resilient_hems.control.mpc.problem import ControllerModel
 from resilient_hems.models.battery import bus_step_wh
 
-TOL_E = 1e-9  # simulate_model's tolerance on e_lo
+TOL_E = 1e-9
+"""simulate_model's tolerance on e_lo and on the discharge cap [Wh]."""
+TOL_T = 1e-9
+"""simulate_model's tolerance on t_lo [degC]."""
+TOL_G = 1e-12
+"""simulate_model's tolerance on gamma_min [-]."""
+BIG = 1e30
+"""Value of an infeasible state or successor (finite, so the arithmetic stays clean)."""
+SNAP_2D = 1e-6
+"""``dp``: E shifts this close to a whole number of cells are taken as whole."""
+SNAP_1D = 1e-9
+"""``refine``: the same for its finer battery grid."""
+EDGE = 1e-6
+"""A successor this far (in cells) outside a window's columns is rounding, not outside."""
+CLIP_EPS = 1e-12
+"""Cells whose clipped-charge boundary is within this of a node count as clipped."""
 
-Action = tuple[int, int, bool, float, float, float, float]
-"""(u_fr, u_s, fast, net, cap, delta, cost): net is PV minus load at the battery bus [Wh],
-cap the charge cap of the mode [Wh], delta the battery change [Wh] before clipping at e_hi,
-cost the gamma, fast and secondary terms when not clipped."""
+
+class Action(NamedTuple):
+    """One decision of a step that passes its limits on Gamma.
+
+    ``net`` is PV minus load at the battery bus [Wh], ``cap`` the charge cap of the mode
+    [Wh], ``delta`` the battery change [Wh] before clipping at e_hi, ``cost`` the gamma,
+    fast and secondary terms when not clipped."""
+
+    u_fr: int
+    u_s: int
+    fast: bool
+    net: float
+    cap: float
+    delta: float
+    cost: float
+
+
+@dataclass(frozen=True)
+class ActionTable:
+    """Every stage's actions as flat arrays (what the compiled kernels read): stage k's are
+    rows start[k]..start[k+1]-1, in the order of :meth:`stage`."""
+
+    start: np.ndarray  # (N + 1,) int64
+    u_fr: np.ndarray  # int64
+    u_s: np.ndarray  # int64
+    fast: np.ndarray  # bool
+    net: np.ndarray  # float64, as Action
+    cap: np.ndarray
+    delta: np.ndarray
+    cost: np.ndarray
+
+    def stage(self, k: int) -> list[Action]:
+        """Stage k's actions as :class:`Action` tuples."""
+        i, j = int(self.start[k]), int(self.start[k + 1])
+        cols = (self.u_fr[i:j].tolist(), self.u_s[i:j].tolist(), self.fast[i:j].tolist(),
+                self.net[i:j].tolist(), self.cap[i:j].tolist(), self.delta[i:j].tolist(),
+                self.cost[i:j].tolist())
+        return [Action(*a) for a in zip(*cols, strict=True)]
+
+    def lists(self) -> list[list[Action]]:
+        """Every stage's actions (what the numpy passes read)."""
+        return [self.stage(k) for k in range(len(self.start) - 1)]
+
+    def has_u(self) -> np.ndarray:
+        """(N, 2): whether stage k has an action with u_fr = 0, 1."""
+        n = len(self.start) - 1
+        stage = np.repeat(np.arange(n), np.diff(self.start))
+        out = np.zeros((n, 2), dtype=np.bool_)
+        out[stage, self.u_fr] = True
+        return out
 
 
 def successor(model: ControllerModel, a: Action, e_wh: float, k: int
@@ -25,13 +90,13 @@ def successor(model: ControllerModel, a: Action, e_wh: float, k: int
     ``simulate_model`` steps it: a charge clipped at e_hi has its Gamma terms recomputed;
     shortfall is how far a discharge lands below e_lo (beyond the tolerance) [Wh]."""
     w, b = model.weights, model.battery
-    net, cap, cost = a[3], a[4], a[6]
+    net, cap, cost = a.net, a.cap, a.cost
     e_next, charge = bus_step_wh(e_wh, net, cap, b)
     if net >= 0:
         if charge < min(net, cap):
             gamma = charge / b.charge_limit_wh
             cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
-                    - w.secondary * (model.n - k) * a[1])
+                    - w.secondary * (model.n - k) * a.u_s)
         return e_next, cost, 0.0
     return e_next, cost, max(b.e_lo_wh - TOL_E - e_next, 0.0)
 

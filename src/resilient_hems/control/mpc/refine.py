@@ -18,6 +18,9 @@ on ``e_hi`` with its Gamma recomputed. Then a forward pass from the measured ene
 at each step, the action minimising stage cost + interpolated value at the exact successor,
 and the result is replayed by ``simulate_model``. The refined plan replaces the DP's only
 if it is feasible and its exact J is lower, so refinement never makes a plan worse.
+
+The passes run as compiled loops (``dpkernels.backward_1d`` / ``forward_1d``) or, with
+``kernel = "numpy"``, as the numpy slicing below; both compute the same numbers.
 """
 
 from __future__ import annotations
@@ -27,7 +30,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from resilient_hems.control.mpc.dpcore import Action, lerp, shift, successor
+from resilient_hems.control.mpc import dpkernels as kern
+from resilient_hems.control.mpc.dpcore import (
+    BIG,
+    EDGE,
+    SNAP_1D,
+    Action,
+    ActionTable,
+    lerp,
+    shift,
+    successor,
+)
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
@@ -36,9 +49,6 @@ from resilient_hems.control.mpc.problem import (
     simulate_model,
 )
 from resilient_hems.messages import SolveStatus
-
-_BIG = 1e30
-_SNAP = 1e-9  # shifts this close to a whole number of cells are taken as whole
 
 
 @dataclass(frozen=True)
@@ -59,18 +69,22 @@ DEFAULT_REFINE = RefineGrid()
 
 
 def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
-                     actions: list[list[Action]], lo: np.ndarray, hi: np.ndarray,
-                     step_wh: float, cells: int) -> Plan | None:
+                     table: ActionTable, lo: np.ndarray, hi: np.ndarray, step_wh: float,
+                     cells: int, kernel: str = "numba") -> Plan | None:
     """The best plan with ``plan``'s compressor schedule on the given E windows (stage k
     holds global columns lo[k]..hi[k] of the grid e_lo + step_wh * c, c = 0..cells), or
-    None if it is not strictly better than ``plan`` in exact J."""
+    None if it is not strictly better than ``plan`` in exact J; ``table`` holds the DP's
+    actions of every stage."""
     n = model.n
-    u_fr = np.asarray(plan.u_fr).round().astype(int)
-    acts = [[a for a in actions[k] if a[0] == u_fr[k]] for k in range(n)]
-    if any(not stage for stage in acts):
-        return None
-    values = _backward(model, acts, lo, hi, step_wh, cells)
-    u_s, fast = _forward(model, inputs, acts, values, lo, step_wh)
+    u_fr = np.asarray(plan.u_fr).round().astype(np.int64)
+    if kernel == "numpy":
+        acts = [[a for a in table.stage(k) if a.u_fr == u_fr[k]] for k in range(n)]
+        if any(not stage for stage in acts):
+            return None
+        values = _backward(model, acts, lo, hi, step_wh, cells)
+        u_s, fast = _forward(model, inputs, acts, values, lo, step_wh)
+    else:
+        u_s, fast = compiled_passes(model, inputs, table, lo, hi, step_wh, cells, u_fr)
     if u_s is None:
         return None
     gamma, t_fr, e_bat, ok = simulate_model(model, inputs, plan.u_fr, u_s, fast)
@@ -81,6 +95,30 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
         return None
     return Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
                 t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status=SolveStatus.OPTIMAL)
+
+
+def compiled_passes(model: ControllerModel, inputs: HorizonInputs, tab: ActionTable,
+                    lo: np.ndarray, hi: np.ndarray, he: float, cells: int,
+                    u_fr: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+    """Both passes in the kernels with compressor schedule ``u_fr`` (default: off): (u_s,
+    fast), u_s None where the numpy path gives up."""
+    n = model.n
+    u_fr = np.zeros(n, dtype=np.int64) if u_fr is None else u_fr
+    lo, hi = lo.astype(np.int64), hi.astype(np.int64)
+    base = np.zeros(n + 2, dtype=np.int64)
+    base[1:] = np.cumsum(hi - lo + 1)
+    vals = np.empty(int(base[-1]))
+    par = kern.model_params(model)
+    u_s = np.zeros(n)
+    fast = np.zeros(n, dtype=bool)
+    if not kern.backward_1d(tab.start, tab.u_fr, tab.u_s, tab.delta, tab.cost, u_fr, lo, hi,
+                            he, cells, par, SNAP_1D, base, vals):
+        return None, fast
+    if not kern.forward_1d(float(inputs.e_bat0_wh), tab.start, tab.u_fr, tab.u_s, tab.fast,
+                           tab.net, tab.cap, tab.cost, u_fr, lo, hi, he, base, vals, par,
+                           u_s, fast):
+        return None, fast
+    return u_s, fast
 
 
 def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
@@ -100,12 +138,12 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
         dvn = vn[1:] - vn[:-1]
         wk, wn = hi[k] - lo[k] + 1, len(vn)
         dm = int(lo[k] - lo[k + 1])
-        best = np.full(wk, _BIG)
+        best = np.full(wk, BIG)
         tmp = np.empty(wk)
         top_local = cells - lo[k + 1] if hi[k + 1] == cells else None
         for a in acts[k]:
-            delta, cost = a[5], a[6]
-            sh = shift(delta, he, dm, wk, wn, _SNAP)
+            delta, cost = a.delta, a.cost
+            sh = shift(delta, he, dm, wk, wn, SNAP_1D)
             mm, f, j0, j1 = sh.whole, sh.frac, sh.first, sh.stop
             if j1 > j0:
                 seg = tmp[:j1 - j0]
@@ -119,7 +157,7 @@ def _backward(model: ControllerModel, acts: list[list[Action]], lo: np.ndarray,
             if sh.cells > 0.0 and top_local is not None:  # clipped charges land on e_hi
                 jc = max(math.ceil(cells - sh.cells - 1e-12), int(lo[k]))
                 if jc <= hi[k]:
-                    q = clip_base[jc:hi[k] + 1] + (vn[top_local] - w.secondary * (n - k) * a[1])
+                    q = clip_base[jc:hi[k] + 1] + (vn[top_local] - w.secondary * (n - k) * a.u_s)
                     blk = best[jc - lo[k]:]
                     np.minimum(blk, q, out=blk)
         best -= w.battery * nodes[lo[k]:hi[k] + 1]
@@ -136,7 +174,7 @@ def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Acti
     e_cur = float(inputs.e_bat0_wh)
     for k in range(n):
         vn = values[k + 1]
-        best, choice, e_next = _BIG, None, e_cur
+        best, choice, e_next = BIG, None, e_cur
         for a in acts[k]:
             en, cost, short = successor(model, a, e_cur, k)
             if short > 0.0:
@@ -144,17 +182,17 @@ def _forward(model: ControllerModel, inputs: HorizonInputs, acts: list[list[Acti
             total = cost - w.battery * en + _interp(vn, (en - e_lo) / he - lo[k + 1])
             if total < best:
                 best, choice, e_next = total, a, en
-        if choice is None or best >= _BIG / 2:
+        if choice is None or best >= BIG / 2:
             return None, fast
-        u_s[k], fast[k] = choice[1], choice[2]
+        u_s[k], fast[k] = choice.u_s, choice.fast
         e_cur = e_next
     return u_s, fast
 
 
 def _interp(v: np.ndarray, x: float) -> float:
     last = len(v) - 1
-    if x < -1e-6 or x > last + 1e-6 or last < 1:
-        return _BIG
+    if x < -EDGE or x > last + EDGE or last < 1:
+        return BIG
     j = min(max(math.floor(x), 0), last - 1)
     f = min(max(x - j, 0.0), 1.0)
     return lerp(float(v[j]), float(v[j + 1]), f)

@@ -13,7 +13,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -23,11 +23,13 @@ import numpy as np
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.factory import SolveFactory, make_controller, variant
 from resilient_hems.control.mpc.dp import DPGrid, solve_dp
+from resilient_hems.control.mpc.dpgrid import full_windows
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
     Plan,
+    controller_model,
     simulate_model,
 )
 from resilient_hems.exogenous import Exogenous, build_exogenous
@@ -152,7 +154,12 @@ def _worker_main(argv: list[str]) -> int:
     tmp = Path(argv[1] + ".tmp")
     tmp.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
     os.replace(tmp, argv[1])
-    return 0
+    # the result is written: leave without the interpreter's teardown, in which a solver
+    # thread still holding HiGHS has been seen to abort the process ("terminate called
+    # without an active exception", exit -6) after a complete run
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def run_case_isolated(spec: CaseSpec, progress: Progress | None = None) -> dict[str, Any]:
@@ -204,7 +211,10 @@ def solver_label(spec: CaseSpec) -> str:
             label += f" + HiGHS {r.mip_rel_gap:g}/{r.time_limit_s:g}s"
         return label
     solver = spec.cfg.controller.solver
-    return grid_label(SHIPPED_GRID) if solver == "dp" else solver
+    if solver in ("dp", "dp_numpy"):
+        return grid_label(replace(SHIPPED_GRID, kernel="numpy" if solver == "dp_numpy"
+                                  else SHIPPED_GRID.kernel))
+    return solver
 
 
 def grid_label(g: DPGrid) -> str:
@@ -214,7 +224,27 @@ def grid_label(g: DPGrid) -> str:
         label += f" in +-{g.tube_half_width_wh:g}Wh of {g.guide[0]:g}C x {g.guide[1]:g}Wh"
     if g.refine is not None:
         label += f", refined {g.refine.e_step_wh:g}Wh in +-{g.refine.half_width_wh:g}Wh"
+    if g.kernel == "numpy":
+        label += " (numpy passes)"
     return label
+
+
+def dp_grid_record(spec: CaseSpec) -> dict[str, Any] | None:
+    """What grid the case's DP runs on for its battery: the full-range pass's E spacing
+    (coarsened to at most ``max_e_cells`` cells for a large battery) and the tube's."""
+    if not _is_mpc(spec) or (spec.grid is None and spec.cfg.controller.solver
+                             not in ("dp", "dp_numpy")):
+        return None
+    g = SHIPPED_GRID if spec.grid is None else spec.grid
+    model = controller_model(spec.cfg)
+    asked = g.e_step_wh if g.guide is None else g.guide[1]
+    full = full_windows(model, asked, g.max_e_cells)
+    span = model.battery.e_hi_wh - model.battery.e_lo_wh
+    return {"battery_span_wh": span, "full_range_e_step_asked_wh": asked,
+            "full_range_e_step_wh": full.step_wh, "full_range_cells": full.cells,
+            "coarsened": bool(full.step_wh > asked * (1 + 1e-9)),
+            "tube_half_width_wh": g.tube_half_width_wh if g.guide is not None else None,
+            "tube_e_step_wh": g.e_step_wh}
 
 
 def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
@@ -261,6 +291,7 @@ def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
         "fridge_not_served_h_per_day": m["fridge_not_served_h_per_day"],
         "peak_rss_mb": run["peak_rss_mb"],
         "isolated_process": bool(run.get("isolated", False)),
+        "dp_grid": dp_grid_record(spec),
     }
 
 

@@ -9,21 +9,45 @@ from typing import Any
 from resilient_hems.control.mpc.dp import DPGrid
 from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid
 from resilient_hems.sim.loop import Progress
+from resilient_hems.systems import PAPER_SIZES
 
-CASES = ("mpc", "mpc_paper", "baseline", "quality", "pulp_highs", "pulp_cbc")
+CASES = ("mpc", "mpc_paper", "mpc_size_f", "mpc_1mwh", "baseline", "quality", "pulp_highs",
+         "pulp_cbc", "dp_numpy", "highs_lp")
 """The default cases."""
 
-EXTRA_CASES = ("mpc_hybrid",)
+EXTRA_CASES = ("mpc_hybrid", "mpc_numpy")
 """Cases run only when named: ``mpc_hybrid`` is the default MPC with solver = "hybrid"
-(the DP's plan as MIP start, HiGHS proves the 1 % gap or stops at its time limit)."""
+(the DP's plan as MIP start, HiGHS proves the 1 % gap or stops at its time limit);
+``mpc_numpy`` the default MPC on the DP's numpy passes (solver = "dp_numpy")."""
 
 KNOWN_CASES = CASES + EXTRA_CASES
 
-MPC_CASES = ("mpc", "mpc_paper", "mpc_hybrid")
-"""The closed-loop MPC cases: variants of ``control.factory.VARIANTS``."""
+MPC_CASES = ("mpc", "mpc_paper", "mpc_size_f", "mpc_1mwh", "mpc_hybrid", "mpc_numpy")
+"""The closed-loop MPC cases: variants of ``control.factory.VARIANTS``, or the default MPC
+on another system (:data:`SYSTEMS`)."""
 
-COMPARED = ("mpc", "mpc_paper")
-"""The MPC cases whose sampled horizons are solved by (b), (c) and the HiGHS reference."""
+SYSTEMS = {
+    # the paper's size F (systems.PAPER_SIZES, as the sizing study builds it): 6 panels, two
+    # strings of two batteries, so 10.8 kWh with the charge and discharge limits doubled
+    # (E_c = 270 Wh a step); the Irma week's PV (at most 235 Wh a step) stays below E_c, so
+    # the fast mode never binds here: the DP's "sunny" unit tests cover it
+    "mpc_size_f": PAPER_SIZES["F"].overrides(),
+    # a battery 230 times system A's usable range, the configuration's largest: the guide
+    # pass coarsens to DPGrid.max_e_cells cells (the case's "dp_grid" record says so)
+    "mpc_1mwh": {"battery": {"capacity_wh": 1e6, "initial_energy_wh": 1e6}},
+}
+"""Cases that run the default MPC on another system: the scenario's overrides."""
+
+SYSTEM_DAYS = {"mpc_1mwh": 1}
+"""Cases that run fewer days than ``BenchOptions.days`` (a memory and grid check)."""
+
+COMPARED = ("mpc", "mpc_paper", "mpc_size_f")
+"""The MPC cases whose sampled horizons are solved by every method."""
+
+SAMPLE_METHODS = ("pulp_highs", "pulp_cbc", "dp_numpy", "highs_lp")
+"""Methods run on the sampled horizons when named among the cases: (b), (c), the DP's
+numpy passes (the solver before the compiled kernels), HiGHS's LP relaxation (a bound
+only: how fast the problem could be solved without integers)."""
 
 GUARANTEE_REL_GAP = 0.01
 """Stated optimality guarantee of a shipped solve: (J - J_best) / |J_best| <= 1 %, where
@@ -42,14 +66,18 @@ FINE_GRID = replace(SHIPPED_GRID, t_step_c=SHIPPED_GRID.t_step_c / 2,
 and a tube twice as wide; the refinement's battery grid likewise halved and twice as wide."""
 
 TARGETS = {
-    "solve_time_p95_s": 0.1,
-    "solve_time_max_s": 1.0,
-    "closed_loop_s": 30.0,
+    "solve_time_median_s": 0.008,
+    "solve_time_p95_s": 0.012,
+    "solve_time_max_s": 0.060,
+    "closed_loop_s": 10.0,  # for 7 days, build included; scaled by days / 7
     "ratio_pulp_highs": 10.0,
     "ratio_pulp_cbc": 30.0,
+    "ratio_dp_numpy": 3.0,
     "peak_rss_mb": 300.0,
+    "every_solve_gap": 0.0075,
 }
-"""The issue's targets for the default MPC (priority weights, size A, Irma week)."""
+"""The issue's targets for the default MPC (priority weights, size A, Irma week); the same
+for the paper's formulation and for size F (the cases in :data:`COMPARED`)."""
 
 ProgressFactory = Callable[[str, int], Progress]
 

@@ -57,7 +57,9 @@ def case_rows(result: dict[str, Any]) -> list[list[str]]:
 
 METHOD_LABELS = {"shipped": "(a) shipped", "dp_fine": "DP, grid 4x finer",
                  "reference": "HiGHS reference",
-                 "pulp_highs": "(b) PuLP + HiGHS", "pulp_cbc": "(c) PuLP + CBC"}
+                 "pulp_highs": "(b) PuLP + HiGHS", "pulp_cbc": "(c) PuLP + CBC",
+                 "dp_numpy": "the same DP on numpy passes (solver before the kernels)",
+                 "highs_lp": "HiGHS LP relaxation (bound only, no plan)"}
 
 
 def compare_rows(result: dict[str, Any]) -> list[list[str]]:
@@ -76,7 +78,7 @@ def compare_rows(result: dict[str, Any]) -> list[list[str]]:
                 str(s["n_time_limit"]),
                 _slash(fmt_gap(s["gap_vs_bound_median"]), fmt_gap(s["gap_vs_bound_max"])),
                 _slash(fmt_gap(s["gap_vs_best_median"]), fmt_gap(s["gap_vs_best_max"])),
-                "" if ratio is None else f"{ratio:.0f}x",
+                "" if ratio is None else f"{ratio:.2g}x" if ratio < 10 else f"{ratio:.0f}x",
             ])
     return rows
 
@@ -159,9 +161,43 @@ def every_solve_rows(result: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
+KERNEL_COLUMNS = ("compiled kernels", "value")
+
+
+def kernel_rows(result: dict[str, Any]) -> list[list[str]]:
+    """The kernels' first call in the bench process (counted once; each case process then
+    loads them from the disk cache in its build step)."""
+    k = result.get("kernels")
+    if not k:
+        return []
+    entries = k["entry_points"].values()
+    misses = sum(e["cache_misses"] for e in entries)
+    hits = sum(e["cache_hits"] for e in entries)
+    how = (f"compiled ({misses} entry points), then cached on disk" if misses
+           else f"loaded from the disk cache ({hits} entry points)")
+    return [["first call s", f"{k['first_call_s']:.2f}"], ["how", how]]
+
+
+def grid_rows(result: dict[str, Any]) -> list[list[str]]:
+    """Cases whose battery made the DP coarsen its full-range pass."""
+    rows = []
+    for c in result["cases"]:
+        g = c.get("dp_grid")
+        if g and g["coarsened"]:
+            asked = g["full_range_e_step_asked_wh"]
+            rows.append([f"{c['name']}: full-range E spacing (asked {asked:g} Wh)",
+                         f"{g['full_range_e_step_wh']:.1f} Wh, {g['full_range_cells']} cells "
+                         f"(capped); tube +-{g['tube_half_width_wh']:g} Wh at "
+                         f"{g['tube_e_step_wh']:g} Wh"])
+    return rows
+
+
 def tables(result: dict[str, Any]) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
     """(title, columns, rows) of every table, for the CLI (rich) and for markdown."""
     out = [("Closed-loop cases", CASE_COLUMNS, case_rows(result))]
+    if result.get("kernels"):
+        out.append(("Compiled kernels and grids", KERNEL_COLUMNS,
+                    kernel_rows(result) + grid_rows(result)))
     if result["comparisons"]:
         first = result["comparisons"][0]
         out.append((f"Same horizons (every {first['sample_every']} steps of the shipped loop): "

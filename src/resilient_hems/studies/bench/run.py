@@ -11,6 +11,9 @@ import numpy as np
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.factory import variant_config
+from resilient_hems.control.mpc import dpkernels
+from resilient_hems.control.mpc.dp import warm_up_kernels
+from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.sim.loop import Progress
 from resilient_hems.studies.bench.cases import (
@@ -27,6 +30,9 @@ from resilient_hems.studies.bench.options import (
     FINE_GRID,
     GUARANTEE_REL_GAP,
     MPC_CASES,
+    SAMPLE_METHODS,
+    SYSTEM_DAYS,
+    SYSTEMS,
     TARGETS,
     BenchOptions,
     ProgressFactory,
@@ -59,7 +65,11 @@ def run_bench(
     env = environment()  # the commit this run starts from
     base = ScenarioConfig() if cfg is None else cfg
     main_cfg = base.updated(simulation={"days": float(opts.days)})
-    methods = [m for m in ("pulp_highs", "pulp_cbc") if m in opts.cases]
+    methods = [m for m in SAMPLE_METHODS if m in opts.cases]
+    # the kernels' first call (a compile on a fresh machine, else a load from the disk
+    # cache), once and on its own; each case process loads them again in its build step
+    kernels = {"first_call_s": warm_up_kernels(controller_model(main_cfg)),
+               "entry_points": dpkernels.compile_report()}
 
     def bar(name: str, total: int) -> Progress | None:
         return None if progress is None else progress(name, total)
@@ -76,7 +86,11 @@ def run_bench(
 
     specs = []
     for name in MPC_CASES:
-        if name in opts.cases:
+        if name in SYSTEMS and name in opts.cases:
+            days = float(min(opts.days, SYSTEM_DAYS.get(name, opts.days)))
+            specs.append(CaseSpec(name, main_cfg.updated(**SYSTEMS[name],
+                                                         simulation={"days": days}), "mpc"))
+        elif name in opts.cases:
             specs.append(CaseSpec(name, variant_config(main_cfg, name), name))
     if "baseline" in opts.cases:
         specs.append(CaseSpec("baseline", main_cfg, "baseline"))
@@ -133,6 +147,7 @@ def run_bench(
                      "step_s": base.simulation.step_s},
         **env,
         "commit_at_end": environment()["commit"],
+        "kernels": kernels,
         "cases": cases,
         "comparisons": list(comparisons.values()),
         "quality": quality,
@@ -145,47 +160,56 @@ def run_bench(
 
 
 def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
-    """The issue's targets for the default MPC: value, target, pass (None if not run)."""
+    """The issue's targets for the default MPC, and the same for the other compared cases
+    (the paper's formulation, size F): value, target, pass (None if not run)."""
     out: list[dict[str, Any]] = []
 
     def add(name: str, value: Any, target: str, ok: bool | None) -> None:
         out.append({"name": name, "value": value, "target": target, "pass": ok})
 
-    mpc = next((c for c in result["cases"] if c["name"] == "mpc"), None)
-    comp = next((c for c in result["comparisons"] if c["case"] == "mpc"), None)
-    if mpc is not None:
-        add("fallbacks", mpc["n_fallbacks"], "0", mpc["n_fallbacks"] == 0)
-        add("time-limit solves (reported)", mpc["n_time_limit"], "reported", True)
-        mg = mpc.get("max_gap")
-        add("optimality guarantee: max gap (see gap_basis)", mg, f"<= {GUARANTEE_REL_GAP:g}",
-            None if mg is None else bool(mg <= GUARANTEE_REL_GAP))
+    def at_most(name: str, value: Any, limit: float) -> None:
+        add(name, value, f"<= {limit:g}", None if value is None else bool(value <= limit))
+
+    comps = {c["case"]: c for c in result["comparisons"]}
+    for case in result["cases"]:
+        name = case["name"]
+        if name not in COMPARED:
+            continue
+        pre = "" if name == "mpc" else f"{name}: "
+        comp = comps.get(name)
+        add(f"{pre}fallbacks", case["n_fallbacks"], "0", case["n_fallbacks"] == 0)
+        if name == "mpc":
+            add("time-limit solves (reported)", case["n_time_limit"], "reported", True)
+        mg = case.get("max_gap")
+        at_most(f"{pre}optimality guarantee: max gap (see gap_basis)", mg, GUARANTEE_REL_GAP)
         if comp is not None:
             s = comp["stats"]["shipped"]
-            add("sampled solves proven within it by a HiGHS bound",
+            add(f"{pre}sampled solves proven within it by a HiGHS bound",
                 f"{s['n_proven_within_guarantee']}/{s['n']}", "reported", True)
-        every = result.get("every_solve")
+        every = result.get("every_solve") if name == "mpc" else None
         if every is not None and every["n_compared"]:
-            add(f"every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
-                every["gap_max"],
-                f"<= {GUARANTEE_REL_GAP:g}", bool(every["gap_max"] <= GUARANTEE_REL_GAP))
-            add("solves above it (reported by step in the JSON)",
+            at_most(f"every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
+                    every["gap_max"], TARGETS["every_solve_gap"])
+            add("solves above the guarantee (reported by step in the JSON)",
                 every["n_above_guarantee"], "reported", True)
             if every.get("certify_limit_s") is not None:
                 add(f"every solve proven within {GUARANTEE_REL_GAP:g} by a HiGHS bound "
                     f"({every['certify_limit_s']:g} s each; the rest reported)",
                     f"{every['n_certified']}/{every['n_checked']}", "reported", True)
-        for key, label in (("solve_time_p95_s", "per-solve p95 (s)"),
-                           ("solve_time_max_s", "per-solve max (s)"),
-                           ("closed_loop_s", f"closed loop incl. build (s), {mpc['days']:g} d"),
-                           ("peak_rss_mb", "peak RSS of a case process (MB)")):
-            v = mpc[key]
-            add(label, v, f"<= {TARGETS[key]:g}", None if v is None else bool(v <= TARGETS[key]))
-    if comp is not None:
-        for m in ("pulp_highs", "pulp_cbc"):
-            r = comp["ratio_median_time"].get(m)
-            t = TARGETS[f"ratio_{m}"]
-            add(f"ratio median time {m} / shipped", r, f">= {t:g}",
-                None if r is None else bool(r >= t))
+        loop_limit = TARGETS["closed_loop_s"] * case["days"] / 7.0
+        for key, label, limit in (
+                ("solve_time_median_s", "per-solve p50 (s)", TARGETS["solve_time_median_s"]),
+                ("solve_time_p95_s", "per-solve p95 (s)", TARGETS["solve_time_p95_s"]),
+                ("solve_time_max_s", "per-solve max (s)", TARGETS["solve_time_max_s"]),
+                ("closed_loop_s", f"closed loop incl. build (s), {case['days']:g} d", loop_limit),
+                ("peak_rss_mb", "peak RSS of a case process (MB)", TARGETS["peak_rss_mb"])):
+            at_most(f"{pre}{label}", case[key], limit)
+        if comp is not None:
+            for m in ("dp_numpy", "pulp_highs", "pulp_cbc"):
+                r = comp["ratio_median_time"].get(m)
+                t = TARGETS[f"ratio_{m}"]
+                add(f"{pre}ratio median time {m} / shipped", r, f">= {t:g}",
+                    None if r is None else bool(r >= t))
     q = result.get("quality")
     if q is not None:
         for k, v in q["checks"].items():

@@ -73,11 +73,34 @@ def _better_start(*plans: Plan) -> Plan | None:
     return min(ok, key=lambda p: p.objective) if ok else None
 
 
+_LP: dict[ControllerModel, MILPSolver] = {}
+
+
+def lp_relaxation(model: ControllerModel, inp: HorizonInputs) -> SolveRecord:
+    """HiGHS's LP relaxation of the horizon's MILP (in place, built once per model): the
+    time and the bound only, there is no plan (``objective`` stays NaN)."""
+    if model not in _LP:
+        with quiet_stdout():
+            _LP[model] = MILPSolver(model, MILPOptions(time_limit_s=60.0, threads=1))
+        _LP[model].highs.setOptionValue("solve_relaxation", True)
+    plan, elapsed = timed(lambda: _LP[model].solve(inp))
+    value = plan.info.get("highs_objective")
+    return SolveRecord(time_s=elapsed, status=plan.status, solver_objective=value,
+                       bound=value if plan.status is SolveStatus.OPTIMAL else None)
+
+
+def _numpy_solve(cfg: ScenarioConfig) -> Solve:
+    """The solver before the compiled kernels, cold, for the scenario's weights and model."""
+    return cold_solve(cfg.updated(controller={"solver": "dp_numpy"}), "mpc")
+
+
 def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Solve, opts: BenchOptions,
-                 methods: Sequence[str] = ()) -> dict[str, SolveRecord]:
+                 methods: Sequence[str] = (), numpy_dp: Solve | None = None
+                 ) -> dict[str, SolveRecord]:
     """One horizon solved by the shipped solver, the DP on FINE_GRID, HiGHS to ``ref_gap``
-    from the better of those two plans, and the given PuLP methods; each record carries its
-    gap to the best HiGHS dual bound and to the best J any of them found."""
+    from the better of those two plans, and the given methods (PuLP on HiGHS and CBC, the
+    numpy DP ``numpy_dp``, HiGHS's LP relaxation); each record carries its gap to the best
+    HiGHS dual bound and to the best J any of them found."""
     plan, elapsed = timed(lambda: shipped(inp))
     a = plan_record(model, inp, plan, elapsed)
     fine_plan, fine_t = timed(lambda: solve_dp(model, inp, FINE_GRID))
@@ -90,6 +113,11 @@ def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Solve, opt
     if "pulp_cbc" in methods:
         rows["pulp_cbc"] = solve_pulp(model, inp, "cbc", opts.limit_s, opts.mip_rel_gap,
                                       opts.threads)
+    if "dp_numpy" in methods and numpy_dp is not None:
+        numpy_plan, numpy_t = timed(lambda: numpy_dp(inp))
+        rows["dp_numpy"] = plan_record(model, inp, numpy_plan, numpy_t)
+    if "highs_lp" in methods:
+        rows["highs_lp"] = lp_relaxation(model, inp)
     bound = _highs_bound(rows)
     best = best_objective(*rows.values())
     for r in rows.values():
@@ -112,8 +140,8 @@ def _sample_entry(k: int, inp: HorizonInputs, rows: dict[str, SolveRecord]) -> d
 
 def _solve_steps(model: ControllerModel, exo: Exogenous, ts: pd.DataFrame, steps: list[int],
                  shipped: Solve, opts: BenchOptions, methods: Sequence[str],
-                 progress: Progress | None) -> tuple[dict[str, list[SolveRecord]],
-                                                     list[dict[str, Any]]]:
+                 progress: Progress | None, numpy_dp: Solve | None = None
+                 ) -> tuple[dict[str, list[SolveRecord]], list[dict[str, Any]]]:
     """:func:`solve_sample` on the given steps of a recorded loop: the records per method
     and the JSON entry per sample."""
     recs: dict[str, list[SolveRecord]] = {
@@ -121,7 +149,7 @@ def _solve_steps(model: ControllerModel, exo: Exogenous, ts: pd.DataFrame, steps
     samples = []
     for i, k in enumerate(steps):
         inp = horizon_at(exo, ts, k, model.n)
-        rows = solve_sample(model, inp, shipped, opts, methods)
+        rows = solve_sample(model, inp, shipped, opts, methods, numpy_dp)
         for key, r in rows.items():
             recs[key].append(r)
         samples.append(_sample_entry(k, inp, rows))
@@ -142,7 +170,8 @@ def compare_on_sample(
     # sampled horizons do not follow each other: no warm start from the previous sample
     shipped = cold_solve(cfg, "mpc")
     steps = list(range(0, len(ts), opts.sample_every))
-    recs, samples = _solve_steps(model, exo, ts, steps, shipped, opts, methods, progress)
+    recs, samples = _solve_steps(model, exo, ts, steps, shipped, opts, methods, progress,
+                                 _numpy_solve(cfg))
     shipped_obj = [r.objective for r in recs["shipped"]]
     stats = {key: record_stats(v, shipped_obj) for key, v in recs.items()}
     a_med = stats["shipped"]["time_median_s"]
