@@ -1,8 +1,10 @@
-"""A known defect, reproduced: the closed loop's warm-started DP (``WarmDP``) on a large
-system. Size E (5 panels, 4 batteries), 2017-09-12, 1 day, default MPC: the fridge warms to
-23 degC at midday with the battery 85-100 % full and PV available, every solve says
-"optimal" with J ~ +8e6, while a cold ``solve_dp`` of the same horizon gives J = -5123 with
-the compressor on (REPRODUCTION.md, sizing).
+"""A defect of the closed loop's warm-started DP (``WarmDP``) on a large system, fixed by
+its carried-plan check and kept as a check. Size E (5 panels, 4 batteries), 2017-09-12,
+1 day, default MPC: before the check the fridge warmed to 23 degC at midday with the
+battery 85-100 % full and PV available, every solve said "optimal" with J ~ +8e6, while a
+cold ``solve_dp`` of the same horizon gave J = -5123 with the compressor on. Now it prints
+0 h/day not served, a maximum of 3.97 degC and no step where the warm solve is worse.
+``tests/regression/test_warm_start_large_system.py`` holds the same day in CI.
 
     python benchmarks/warm_start_defect.py
 """

@@ -229,8 +229,12 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
     return _Pass(plan, v0, n_states, *stage0.shape)
 
 
+def _rank_plan(plan: Plan) -> tuple[bool, float]:
+    return (plan.status is not SolveStatus.OPTIMAL, plan.objective)
+
+
 def _rank(p: _Pass) -> tuple[bool, float]:
-    return (p.plan.status is not SolveStatus.OPTIMAL, p.plan.objective)
+    return _rank_plan(p.plan)
 
 
 def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DEFAULT_GRID,
@@ -373,9 +377,23 @@ class WarmDP:
     what the previous plan predicted for this step (energy more than half a tube away, or
     the fridge more than ``max_t_offset_c`` away: the previous solve was not the last step's,
     e.g. while the supervisor held the safe default).
+
+    The rest of the previous plan (one step on, idle in its new last step) is a feasible
+    plan for this horizon whenever the state is what it predicted, so a warm solve whose
+    exact J is worse than that carried-over plan's by more than ``carried_tol_rel`` of
+    |J| (and at least ``carried_tol_abs``) is not trusted: the solve is repeated cold
+    (guide pass first) and the better plan kept (info "warm_rejected" = 1). This is what
+    keeps the tube honest where a tube edge that is not the plan's (e.g. the end of a
+    horizon the previous plan did not reach) makes the pass misprice the states near it:
+    the values of cells next to an infeasible one are interpolated with it, so the region
+    that looks feasible shrinks by up to a cell per stage, and on a large system a plan
+    can then look "optimal" with the fridge at 20 degC (``benchmarks/warm_start_defect.py``).
+    On the paper's system the gap never reaches 0.3 % in the Irma week, so no solve repeats.
     ``cold`` solves without the warm start (for horizons that do not follow each other)."""
 
     max_t_offset_c = 0.5
+    carried_tol_rel = 0.01
+    carried_tol_abs = 1.0  # one step's secondary at the horizon's end
 
     def __init__(self, model: ControllerModel, grid: DPGrid = DEFAULT_GRID):
         self.model, self.grid = model, grid
@@ -384,9 +402,33 @@ class WarmDP:
             warm_up_kernels(model, grid.dtype)
 
     def __call__(self, inputs: HorizonInputs) -> Plan:
-        plan = solve_dp(self.model, inputs, self.grid, self._guide(inputs))
+        guide = self._guide(inputs)
+        plan = solve_dp(self.model, inputs, self.grid, guide)
+        rejected = guide is not None and self._worse_than_carried(plan, inputs)
+        if rejected:
+            cold = solve_dp(self.model, inputs, self.grid)
+            best = min((plan, cold), key=_rank_plan)
+            best.solve_time_s = plan.solve_time_s + cold.solve_time_s
+            best.info = {**best.info,
+                         "n_passes": plan.info["n_passes"] + cold.info["n_passes"],
+                         "n_states": plan.info["n_states"] + cold.info["n_states"]}
+            plan = best
+        plan.info["warm_rejected"] = float(rejected)
         self._last = plan if plan.status is SolveStatus.OPTIMAL else None
         return plan
+
+    def _worse_than_carried(self, plan: Plan, inputs: HorizonInputs) -> bool:
+        """Whether ``plan`` is worse than the previous plan carried one step on."""
+        last, m = self._last, self.model
+        assert last is not None
+        u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
+        fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
+        gamma, t_fr, e_bat, ok = simulate_model(m, inputs, u_fr, u_s, fast)
+        if not ok.all():
+            return False
+        carried = objective(m, u_s, gamma, t_fr, e_bat)
+        slack = max(self.carried_tol_rel * abs(carried), self.carried_tol_abs)
+        return plan.status is not SolveStatus.OPTIMAL or plan.objective > carried + slack
 
     def cold(self, inputs: HorizonInputs) -> Plan:
         return solve_dp(self.model, inputs, self.grid)
