@@ -1,5 +1,6 @@
 """A defect of the closed loop's warm-started DP (``WarmDP``) on a large system, fixed by
-its carried-plan check and kept as a check. Size E (5 panels, 4 batteries), 2017-09-12,
+centring the tube on the previous plan carried to the horizon's end (and checking the
+solve against that plan), kept as a check. Size E (5 panels, 4 batteries), 2017-09-12,
 1 day, default MPC: before the check the fridge warmed to 23 degC at midday with the
 battery 85-100 % full and PV available, every solve said "optimal" with J ~ +8e6, while a
 cold ``solve_dp`` of the same horizon gave J = -5123 with the compressor on. Now it prints

@@ -1,8 +1,8 @@
 """The warm-started DP on a large system (size E: 5 panels, 4 batteries), the day that
-exposed a defect: a tube centred on the previous plan misprices the states near an edge
-that is not the plan's, and before the carried-plan check every solve from midday on kept
-a plan with the fridge at 20+ degC ("optimal", J ~ +8e6) while a cold solve of the same
-horizon cooled it (J ~ -5e3). ``benchmarks/warm_start_defect.py`` prints the comparison."""
+exposed a defect: with the tube's last stage at the previous plan's last energy, the pass
+mispriced the states near that edge, and every solve from midday on kept a plan with the
+fridge at 20+ degC ("optimal", J ~ +8e6) while a cold solve of the same horizon cooled it
+(J ~ -5e3). ``benchmarks/warm_start_defect.py`` prints the comparison."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def test_warm_solves_never_fall_behind_the_carried_plan_and_the_food_stays_cold(
     exo = build_exogenous(CFG)
     warm, n = WarmDP(model), model.n
     t, e, last = 2.0, float(model.battery.e_hi_wh) * 0.7, None
-    rejected = 0
+    repeated = 0
     for k in range(0, 144):
         inputs = HorizonInputs(t, e, exo.pv_wh[k:k + n], exo.t_house_c[k:k + n],
                                exo.secondary_wh[k:k + n])
@@ -46,6 +46,8 @@ def test_warm_solves_never_fall_behind_the_carried_plan_and_the_food_stays_cold(
             carried = objective(model, u_s, g, tf, eb)
             assert plan.objective <= carried + max(0.01 * abs(carried), 1.0), k
         assert plan.t_fr_c[0] <= model.t_hi_c + 1e-9, (k, plan.t_fr_c[0])
-        rejected += int(plan.info["warm_rejected"])
+        repeated += int(plan.info["warm_rejected"])
         t, e, last = float(plan.t_fr_c[0]), float(plan.e_bat_wh[0]), plan
-    assert rejected >= 1  # the check did act on this day (it is the defect's day)
+    # a tube centred on the carried roll-out needs no cold repeat here (before it, 8 of
+    # the 36 solves sampled from midday on were worse than cold ones by ~8e6)
+    assert repeated <= 2

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp
+from resilient_hems.control.mpc.dp import DEFAULT_GRID, DPGrid, WarmDP, refine_plan, solve_dp
 from resilient_hems.control.mpc.problem import (
     PAPER,
     ControllerModel,
@@ -420,6 +420,36 @@ def test_warm_start_falls_back_to_the_guide_pass_when_the_state_jumps():
     later = _next_horizon(model, jumped, plan)
     stale = dataclasses.replace(later, t_fr0_c=later.t_fr0_c + 1.0)
     assert warm(stale).info["n_passes"] >= 2
+
+
+def test_a_warm_solve_worse_than_the_carried_plan_is_repeated_cold(monkeypatch):
+    """The carried plan (the previous plan one step on) is the check on a warm solve: a
+    warm pass that returns a plan far worse than it (injected here: every compressor run
+    dropped) must be replaced by a cold solve of the same horizon."""
+    from resilient_hems.control.mpc import dp as dp_module
+
+    model, inputs = _irma_night()
+    warm = WarmDP(model)
+    first = warm(inputs)
+    nxt = _next_horizon(model, inputs, first)
+    real = dp_module.solve_dp
+
+    def broken_when_warm(m, inp, grid=DEFAULT_GRID, guide_path=None):
+        plan = real(m, inp, grid, guide_path)
+        if guide_path is None:
+            return plan
+        off = np.zeros(m.n)
+        gamma, t_fr, e_bat, _ = simulate_model(m, inp, off, plan.u_s)
+        return dataclasses.replace(plan, u_fr=off, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
+                                   objective=objective(m, plan.u_s, gamma, t_fr, e_bat))
+
+    monkeypatch.setattr(dp_module, "solve_dp", broken_when_warm)
+    plan = warm(nxt)
+    cold = real(model, nxt)
+    assert plan.info["warm_rejected"] == 1.0
+    assert plan.objective == cold.objective
+    np.testing.assert_array_equal(plan.u_fr, cold.u_fr)
+    assert plan.info["n_passes"] >= 1 + cold.info["n_passes"]  # both solves are counted
 
 
 def test_a_binding_tube_is_recentred_and_widened():

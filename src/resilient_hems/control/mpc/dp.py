@@ -370,25 +370,29 @@ _WARM: set[str] = set()
 
 
 class WarmDP:
-    """``solve_dp`` for a closed loop: each solve centres its tube on the previous plan's
-    battery path, one step on and offset to the measured energy, instead of running the
-    guide pass (which costs about a third of a solve). The guide pass still runs for the
-    first solve, after a solve without an optimal plan, and when the measured state is not
-    what the previous plan predicted for this step (energy more than half a tube away, or
-    the fridge more than ``max_t_offset_c`` away: the previous solve was not the last step's,
-    e.g. while the supervisor held the safe default).
+    """``solve_dp`` for a closed loop: each solve centres its tube on the previous plan
+    carried one step on instead of running the guide pass (which costs about a third of a
+    solve). The carried plan is the previous plan's decisions from its second step, idle
+    in its new last step, rolled out by ``simulate_model`` from the measured state, so its
+    battery path is a whole, feasible one up to the horizon's end. The guide pass still
+    runs for the first solve, after a solve without an optimal plan, when the carried plan
+    is not feasible, and when the measured state is not what the previous plan predicted
+    for this step (energy more than half a tube away, or the fridge more than
+    ``max_t_offset_c`` away: the previous solve was not the last step's, e.g. while the
+    supervisor held the safe default).
 
-    The rest of the previous plan (one step on, idle in its new last step) is a feasible
-    plan for this horizon whenever the state is what it predicted, so a warm solve whose
-    exact J is worse than that carried-over plan's by more than ``carried_tol_rel`` of
-    |J| (and at least ``carried_tol_abs``) is not trusted: the solve is repeated cold
-    (guide pass first) and the better plan kept (info "warm_rejected" = 1). This is what
-    keeps the tube honest where a tube edge that is not the plan's (e.g. the end of a
-    horizon the previous plan did not reach) makes the pass misprice the states near it:
-    the values of cells next to an infeasible one are interpolated with it, so the region
-    that looks feasible shrinks by up to a cell per stage, and on a large system a plan
-    can then look "optimal" with the fridge at 20 degC (``benchmarks/warm_start_defect.py``).
-    On the paper's system the gap never reaches 0.3 % in the Irma week, so no solve repeats.
+    The carried plan is also a check. By Bellman's argument it is nearly optimal when the
+    previous plan was, so a warm solve whose exact J is worse than the carried plan's by
+    more than ``carried_tol_rel`` of |J| (and at least ``carried_tol_abs``) is not
+    trusted: the solve is repeated cold (guide pass first) and the better plan kept (info
+    "warm_rejected" = 1). The pass can misprice states near a tube edge that is not a
+    battery limit: a cell next to an infeasible one is interpolated with it, so the region
+    that looks feasible shrinks by up to a cell per stage back from such an edge. When the
+    tube's last stage repeated the previous plan's last energy (before the carried
+    roll-out, commit 98e805d), the morning's charge put good end states near that edge,
+    and on a large system plans looked "optimal" with the fridge at 20 degC
+    (``benchmarks/warm_start_defect.py``). In the Irma week no solve repeats on sizes A,
+    E or F (``tests/regression/test_warm_start_large_system.py``).
     ``cold`` solves without the warm start (for horizons that do not follow each other)."""
 
     max_t_offset_c = 0.5
@@ -402,9 +406,12 @@ class WarmDP:
             warm_up_kernels(model, grid.dtype)
 
     def __call__(self, inputs: HorizonInputs) -> Plan:
-        guide = self._guide(inputs)
+        carried = self._carried(inputs)
+        guide = None if carried is None else _battery_path(inputs, carried)
         plan = solve_dp(self.model, inputs, self.grid, guide)
-        rejected = guide is not None and self._worse_than_carried(plan, inputs)
+        rejected = carried is not None and (
+            plan.status is not SolveStatus.OPTIMAL or plan.objective > carried.objective + max(
+                self.carried_tol_rel * abs(carried.objective), self.carried_tol_abs))
         if rejected:
             cold = solve_dp(self.model, inputs, self.grid)
             best = min((plan, cold), key=_rank_plan)
@@ -417,30 +424,24 @@ class WarmDP:
         self._last = plan if plan.status is SolveStatus.OPTIMAL else None
         return plan
 
-    def _worse_than_carried(self, plan: Plan, inputs: HorizonInputs) -> bool:
-        """Whether ``plan`` is worse than the previous plan carried one step on."""
+    def cold(self, inputs: HorizonInputs) -> Plan:
+        return solve_dp(self.model, inputs, self.grid)
+
+    def _carried(self, inputs: HorizonInputs) -> Plan | None:
+        """The previous plan one step on (idle in its new last step), rolled out from the
+        measured state; None if there is none to follow or it is not feasible."""
         last, m = self._last, self.model
-        assert last is not None
+        if last is None or self.grid.guide is None:
+            return None
+        if abs(float(inputs.e_bat0_wh) - float(last.e_bat_wh[0])) > (
+                self.grid.tube_half_width_wh / 2) or abs(
+                float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
+            return None
         u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
         fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
         gamma, t_fr, e_bat, ok = simulate_model(m, inputs, u_fr, u_s, fast)
         if not ok.all():
-            return False
-        carried = objective(m, u_s, gamma, t_fr, e_bat)
-        slack = max(self.carried_tol_rel * abs(carried), self.carried_tol_abs)
-        return plan.status is not SolveStatus.OPTIMAL or plan.objective > carried + slack
-
-    def cold(self, inputs: HorizonInputs) -> Plan:
-        return solve_dp(self.model, inputs, self.grid)
-
-    def _guide(self, inputs: HorizonInputs) -> np.ndarray | None:
-        last, m = self._last, self.model
-        if last is None or self.grid.guide is None:
             return None
-        e0 = float(inputs.e_bat0_wh)
-        offset = e0 - float(last.e_bat_wh[0])
-        if abs(offset) > self.grid.tube_half_width_wh / 2 or abs(
-                float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
-            return None
-        ahead = np.append(last.e_bat_wh[1:], last.e_bat_wh[-1]) + offset
-        return np.concatenate(([e0], np.clip(ahead, m.battery.e_lo_wh, m.battery.e_hi_wh)))
+        return Plan(u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
+                    objective=objective(m, u_s, gamma, t_fr, e_bat),
+                    status=SolveStatus.OPTIMAL, gap=0.0)
