@@ -55,6 +55,29 @@ def test_bench_json_to_an_unwritable_place_fails_before_the_benchmark(tmp_path):
     assert "every solve" not in res.output  # nothing ran
 
 
+def test_a_bench_that_dies_keeps_its_finished_cases_in_the_json(tmp_path, monkeypatch):
+    """Results are written as they are produced: the second case fails, the first case's
+    summary is in the file, marked incomplete."""
+    from resilient_hems.studies.bench import run as bench_run
+
+    real, calls = bench_run.run_case_isolated, []
+
+    def dies_second(spec, progress=None):
+        calls.append(spec.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # what a Ctrl-C in the middle of the week does
+        return real(spec, progress)
+
+    monkeypatch.setattr(bench_run, "run_case_isolated", dies_second)
+    path = tmp_path / "bench.json"
+    runner.invoke(app, ["bench", "--quick", "--cases", "mpc,baseline", "--json", str(path)])
+    assert calls == ["mpc", "baseline"]
+    data = json.loads(path.read_text())
+    assert data["complete"] is False
+    assert [c["name"] for c in data["cases"]] == ["mpc"]
+    assert data["cases"][0]["n_solves"] == 144 and data["commit"]
+
+
 def test_damaged_results_are_recomputed_and_said(tmp_path, one_day):
     out = tmp_path / "run"
     assert _simulate(one_day, out).exit_code == 0

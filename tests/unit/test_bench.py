@@ -4,6 +4,7 @@ produces every field the JSON promises (no timing assertions: CI machines vary).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -112,7 +113,16 @@ def _no_nan(text: str) -> None:
 
 
 def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
-    result = run_bench(quick_options())
+    partial: list[dict] = []
+    result = run_bench(quick_options(), checkpoint=partial.append)
+    # results so far after every stage: each holds the one before it, none is complete
+    assert len(partial) >= 7 and not any(p["complete"] for p in partial)
+    assert len(partial[0]["cases"]) == 1 and result["complete"] is True
+    for before, after in itertools.pairwise(partial):
+        assert [c["name"] for c in after["cases"][:len(before["cases"])]] == [
+            c["name"] for c in before["cases"]]
+        assert len(after["comparisons"]) >= len(before["comparisons"])
+    assert partial[-1]["cases"] == result["cases"]
     path = tmp_path / "bench.json"
     write_json(path, result)
     text = path.read_text()

@@ -10,6 +10,7 @@ import os
 import sys
 import time
 import tomllib
+from functools import partial
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -202,9 +203,11 @@ def bench(
             raise UserError(str(err)) from None
         cfg = load_config(config)
         with progress_bars() as bars:
+            checkpoint = None
             if json_path is not None:
                 check_output_file(json_path)
-            result = run_bench(opts, cfg, progress=bars)
+                checkpoint = partial(write_json, json_path)  # "complete": false until the end
+            result = run_bench(opts, cfg, progress=bars, checkpoint=checkpoint)
         for title, columns, rows in tables(result):
             table = Table(title=title)
             for i, col in enumerate(columns):

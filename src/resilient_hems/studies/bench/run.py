@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
@@ -54,12 +55,19 @@ def _measured_gap(comp: dict[str, Any] | None) -> dict[str, Any]:
             "gap_basis": f"(J - best J found)/abs(best J), {s['n']} sampled solves"}
 
 
+Checkpoint = Callable[[dict[str, Any]], None]
+"""Receives the results so far (JSON-ready, ``"complete": False``) after each stage."""
+
+
 def run_bench(
     opts: BenchOptions | None = None,
     cfg: ScenarioConfig | None = None,
     progress: ProgressFactory | None = None,
+    checkpoint: Checkpoint | None = None,
 ) -> dict[str, Any]:
-    """Run the benchmark; returns everything (JSON-ready; write it with ``write_json``)."""
+    """Run the benchmark; returns everything (JSON-ready; write it with ``write_json``,
+    ``"complete": True``). ``checkpoint`` gets what is done after every case and every
+    comparison, so a run that dies keeps its finished parts."""
     opts = BenchOptions() if opts is None else opts
     t_start = time.perf_counter()
     env = environment()  # the commit this run starts from
@@ -94,25 +102,58 @@ def run_bench(
             specs.append(CaseSpec(name, variant_config(main_cfg, name), name))
     if "baseline" in opts.cases:
         specs.append(CaseSpec("baseline", main_cfg, "baseline"))
-    runs = {spec.name: (spec, run(spec)) for spec in specs}
+    runs: dict[str, tuple[CaseSpec, dict[str, Any]]] = {}
+    comparisons: dict[str, Any] = {}
+    every_solve = None
+    quality = None
+    quality_cases: list[dict[str, Any]] = []
+
+    def assemble() -> dict[str, Any]:
+        cases = []
+        for name, (_, res) in runs.items():
+            summary = dict(res["summary"])
+            if summary["gap_basis"] == "not proven by the solver":
+                summary.update(_measured_gap(comparisons.get(name)))
+            cases.append(summary)
+        return {
+            "benchmark": "hems bench",
+            "complete": False,
+            "options": asdict(opts),
+            "scenario": {"weather": "Irma week (bundled)" if not base.weather.path else
+                         base.weather.path, "start": base.simulation.start.isoformat(),
+                         "days": opts.days, "horizon_steps": base.controller.horizon_steps,
+                         "step_s": base.simulation.step_s},
+            **env,
+            "kernels": kernels,
+            "cases": cases + quality_cases,
+            "comparisons": list(comparisons.values()),
+            "quality": quality,
+            "every_solve": every_solve,
+        }
+
+    def done_so_far() -> None:
+        if checkpoint is not None:
+            checkpoint(json_ready(assemble()))
+
+    for spec in specs:
+        runs[spec.name] = (spec, run(spec))
+        done_so_far()
 
     exo = build_exogenous(main_cfg) if any(n in MPC_CASES for n in runs) else None
-    comparisons: dict[str, Any] = {}
     for name, (spec, res) in runs.items():
         if name not in COMPARED or exo is None:
             continue
         n_samples = len(range(0, len(res["ts"]), opts.sample_every))
         comparisons[name] = compare_on_sample(name, spec, res, exo, opts, methods,
                                               bar(f"sample {name}", n_samples))
-    every_solve = None
+        done_so_far()
     if "mpc" in runs and exo is not None:
         spec, res = runs["mpc"]
         n_checked = len(range(0, len(res["ts"]), opts.check_every))
         every_solve = every_solve_check("mpc", spec, res, exo, opts,
                                         bar("every solve vs finer grid", n_checked))
+        done_so_far()
 
-    quality = None
-    quality_cases = []
     if "quality" in opts.cases:
         cfg1 = base.updated(simulation={"days": 1.0})
         ship_spec = CaseSpec("mpc_1day", cfg1, "mpc")
@@ -126,33 +167,13 @@ def run_bench(
                             reference=settings if opts.reference == "milp" else None)
         ref = run(ref_spec)
         quality_cases.append(ref["summary"])
+        done_so_far()
         exo1 = build_exogenous(cfg1)
         n_q = len(range(0, cfg1.simulation.n_steps, opts.quality_every))
         quality = quality_check(cfg1, ship, ref, exo1, opts, bar("quality bounds", n_q))
         quality["reference_method"] = solver_label(ref_spec)
 
-    cases = []
-    for name, (_, res) in runs.items():
-        summary = dict(res["summary"])
-        if summary["gap_basis"] == "not proven by the solver":
-            summary.update(_measured_gap(comparisons.get(name)))
-        cases.append(summary)
-    cases += quality_cases
-    result = {
-        "benchmark": "hems bench",
-        "options": asdict(opts),
-        "scenario": {"weather": "Irma week (bundled)" if not base.weather.path else
-                     base.weather.path, "start": base.simulation.start.isoformat(),
-                     "days": opts.days, "horizon_steps": base.controller.horizon_steps,
-                     "step_s": base.simulation.step_s},
-        **env,
-        "commit_at_end": environment()["commit"],
-        "kernels": kernels,
-        "cases": cases,
-        "comparisons": list(comparisons.values()),
-        "quality": quality,
-        "every_solve": every_solve,
-    }
+    result = {**assemble(), "complete": True, "commit_at_end": environment()["commit"]}
     result["targets"] = evaluate_targets(result)
     result["bench_process_peak_rss_mb"] = peak_rss_mb()
     result["bench_wall_s"] = time.perf_counter() - t_start
