@@ -274,7 +274,7 @@ class SimulationConfig(Section):
         datetime.fromisoformat("2017-09-11T00:00:00-05:00"), description="first step"
     )
     days: float = num(7.0, 0, 366, "simulated period [d]", lo_open=True)
-    step_s: int = num(600, 60, 3600, "time step dt [s]")
+    step_s: int = num(600, 60, 3600, "time step dt [s]; must divide a day (86400 s)")
     shortfall: Shortfall = Field(Shortfall.BROWNOUT, description="plant rule on energy shortfall")
 
     @model_validator(mode="after")
@@ -378,9 +378,16 @@ class ScenarioConfig(Section):
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:
-        if 86400 % self.simulation.step_s:
-            raise related_error("simulation.step_s", self.simulation.step_s,
-                           "must divide a day (86400 s)")
+        step = self.simulation.step_s
+        if 86400 % step:
+            near = [d for d in range(1, 86401) if 86400 % d == 0]
+            below = max(d for d in near if d < step)
+            above = min((d for d in near if d > step), default=below)
+            raise related_error(
+                "simulation.step_s", step,
+                f"must divide a day (86400 s), e.g. {below} or {above}: the daily patterns "
+                "(the secondary schedule, a lost forecast filled from the same time the day "
+                "before, the house model's warm-up day) are whole numbers of steps")
         return self
 
     def updated(self, **sections: dict[str, Any]) -> ScenarioConfig:

@@ -38,6 +38,10 @@ def test_toml_round_trip(tmp_path):
         ({"pv": {"n_panel": 3}}, "pv.n_panel = 3: not a known field"),
         ({"pv": {"n_panels": "three"}}, 'pv.n_panels = "three"'),
         ({"simulation": {"step_s": 700}}, "simulation.step_s = 700: must divide a day"),
+        # 0.7 days are 144 whole steps of 420 s, but a day is not (205.7): the nearest
+        # divisors of 86400 are named
+        ({"simulation": {"step_s": 420, "days": 0.7}},
+         "simulation.step_s = 420: must divide a day (86400 s), e.g. 400 or 432"),
         ({"loads": {"secondary": [{"name": "x", "count": 1, "power_w": 5, "start_hour": 3,
                                     "end_hour": 3}]}},
          "loads.secondary.0.end_hour = 3.0: equals start_hour (3.0) of load 'x'; the schedule "
