@@ -138,7 +138,8 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     assert {"mpc", "mpc_paper", "mpc_size_f", "mpc_1mwh", "baseline",
             "mpc_1day_reference"} <= names
     assert set(data["kernels"]["entry_points"]) == {"reachable_rows", "backward_2d",
-                                                   "forward_2d", "backward_1d", "forward_1d"}
+                                                   "forward_2d", "backward_1d", "forward_1d",
+                                                   "rollout"}
     required = ("name", "solve_time_median_s", "solve_time_p95_s", "solve_time_max_s",
                 "closed_loop_s", "max_gap", "n_time_limit", "n_fallbacks")
     for case in data["cases"]:

@@ -19,7 +19,12 @@ from resilient_hems.control.mpc import dpkernels as kern
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp, warm_up_kernels
 from resilient_hems.control.mpc.dpcore import TOL_E, TOL_G, ActionTable
 from resilient_hems.control.mpc.dpgrid import action_table
-from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, controller_model
+from resilient_hems.control.mpc.problem import (
+    ControllerModel,
+    HorizonInputs,
+    controller_model,
+    simulate_model,
+)
 from resilient_hems.control.mpc.refine import RefineGrid
 from resilient_hems.models.battery import bus_step_wh
 from resilient_hems.models.fridge import next_temperature_c
@@ -53,6 +58,23 @@ def test_kernel_steps_are_the_models_steps(paper: bool) -> None:
         assert short == max(b.e_lo_wh - TOL_E - e_next, 0.0) if net < 0 else short == 0.0
         t, th, u = float(rng.uniform(-5, 15)), float(rng.uniform(15, 40)), int(rng.integers(2))
         assert kern.next_temperature(t, u, th, par) == next_temperature_c(t, u, th, model.fridge)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problems(), st.data())
+def test_compiled_rollout_is_simulate_model(problem, data) -> None:
+    """kern.simulate replays any decisions (including infeasible ones: overdrawn battery,
+    a frozen fridge, fast charging) exactly as simulate_model does."""
+    model, inputs = problem
+    n = model.n
+    bits = st.lists(st.sampled_from([0.0, 1.0]), min_size=n, max_size=n)
+    u_fr, u_s = np.array(data.draw(bits)), np.array(data.draw(bits))
+    fast = np.array(data.draw(bits)) > 0.5
+    expected = simulate_model(model, inputs, u_fr, u_s, fast)
+    for name, got, want in zip(("gamma", "t_fr", "e_bat", "ok"),
+                               kern.simulate(model, inputs, u_fr, u_s, fast), expected,
+                               strict=True):
+        np.testing.assert_array_equal(got, want, err_msg=name)
 
 
 def _scalar_actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[tuple]]:
@@ -156,7 +178,7 @@ def test_compile_report_names_every_kernel() -> None:
     warm_up_kernels(MODEL)
     report = kern.compile_report()
     assert set(report) == {"reachable_rows", "backward_2d", "forward_2d", "backward_1d",
-                           "forward_1d"}
+                           "forward_1d", "rollout"}
     for entry in report.values():
         assert entry["signatures"] >= 1
         assert entry["cache_hits"] + entry["cache_misses"] >= 1

@@ -52,10 +52,11 @@ def gamma_to_command(u_fr: float, u_s: float, gamma: float, fast_factor: float) 
 
 
 def plan_is_usable(model: ControllerModel, inp: HorizonInputs, plan: Plan) -> bool:
-    """Replay the plan's decisions through the controller model and check the hard limits."""
+    """Replay the plan's first decision (the one applied) through the controller model and
+    check the hard limits."""
     if not plan.status.has_plan or not np.all(np.isfinite(plan.u_fr)):
         return False
-    *_, ok = simulate_model(model, inp, plan.u_fr, plan.u_s, plan.gamma > 1.0)
+    *_, ok = simulate_model(model, inp, plan.u_fr[:1], plan.u_s[:1], plan.gamma[:1] > 1.0)
     return bool(ok[0])
 
 

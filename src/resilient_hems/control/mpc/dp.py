@@ -107,6 +107,7 @@ passes), ``refine`` (the refinement), ``dpcore`` (what they share); this one run
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -214,7 +215,7 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
         u_fr, u_s, fast, feasible, stage0, n_states = _sweep_numpy(pb, st, ew)
     else:
         u_fr, u_s, fast, feasible, stage0, n_states = _sweep_compiled(pb, st, ew)
-    gamma, t_fr, e_bat, ok = simulate_model(model, inputs, u_fr, u_s, fast)
+    gamma, t_fr, e_bat, ok = _replay(kernel)(model, inputs, u_fr, u_s, fast)
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
     v0 = interp(stage0, locate_t(st.tg.tolist(), t0, r0, r1),
@@ -227,6 +228,11 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
         gap=0.0,
     )
     return _Pass(plan, v0, n_states, *stage0.shape)
+
+
+def _replay(kernel: Kernel) -> Callable[..., tuple[np.ndarray, ...]]:
+    """``simulate_model``, or its compiled copy (the same numbers) with the kernels."""
+    return simulate_model if kernel == "numpy" else kern.simulate
 
 
 def _rank_plan(plan: Plan) -> tuple[bool, float]:
@@ -362,6 +368,7 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
     _sweep_compiled(pb, stages(m, inp, grid, pb.has_u), windows)
     warm_refine(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
+    kern.simulate(m, inp, np.ones(3), np.ones(3))
     _WARM.add(dtype)
     return time.perf_counter() - t0
 
@@ -439,7 +446,7 @@ class WarmDP:
             return None
         u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
         fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
-        gamma, t_fr, e_bat, ok = simulate_model(m, inputs, u_fr, u_s, fast)
+        gamma, t_fr, e_bat, ok = _replay(self.grid.kernel)(m, inputs, u_fr, u_s, fast)
         if not ok.all():
             return None
         return Plan(u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,

@@ -31,11 +31,12 @@ import numpy as np
 from numba import njit
 
 from resilient_hems.control.mpc.dpcore import BIG, CLIP_EPS, EDGE, TOL_E, TOL_T
-from resilient_hems.control.mpc.problem import ControllerModel
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs
 
 # ---- the model's numbers as one float64 vector (index names below) ------------------------
 
-E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D = range(13)
+(E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D, E_ON,
+ ETA_INV, G_MIN, G_MAX, DIS_LIM) = range(18)
 
 
 def model_params(model: ControllerModel) -> np.ndarray:
@@ -43,7 +44,8 @@ def model_params(model: ControllerModel) -> np.ndarray:
     b, w, f = model.battery, model.weights, model.fridge
     return np.array([b.e_lo_wh, b.e_hi_wh, b.eta_charge, b.eta_discharge, b.charge_limit_wh,
                      w.battery, w.gamma, w.fast, w.secondary, model.t_lo_c, f.a, f.b_on_c,
-                     f.d], dtype=np.float64)
+                     f.d, f.energy_on_wh, model.eta_inverter, model.gamma_min,
+                     model.gamma_max, b.discharge_limit_wh], dtype=np.float64)
 
 
 def stage_layout(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray
@@ -450,8 +452,55 @@ def forward_1d(e0, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost, plan_u_fr, 
     return True
 
 
+# ---- a plan's roll-out ---------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True)
+def rollout(t0, e0, u_fr, u_s, fast, pv, t_house, secondary, par, gamma, t_out, e_out, ok
+            ):  # pragma: no cover - compiled
+    """``problem.simulate_model`` in the same operations (into gamma, t_out, e_out, ok)."""
+    unit, eta_c, eta_d = par[UNIT], par[ETA_C], par[ETA_D]
+    t_prev, e_prev = t0, e0
+    for k in range(u_fr.shape[0]):
+        load = u_fr[k] * par[E_ON] + u_s[k] * secondary[k]
+        net = pv[k] - load / par[ETA_INV]
+        cap = (par[G_MAX] if fast[k] else min(1.0, par[G_MAX])) * unit
+        if net >= 0:
+            headroom = max(par[E_HI] - e_prev, 0.0) / eta_c
+            charge = max(min(net, headroom, cap), 0.0)
+            e_prev = e_prev + eta_c * charge - 0.0 / eta_d
+            gamma[k] = charge / unit
+            ok[k] = True
+        else:
+            e_prev = e_prev + eta_c * 0.0 - (-net) / eta_d
+            gamma[k] = net / unit
+            ok[k] = (e_prev >= par[E_LO] - 1e-9 and gamma[k] >= par[G_MIN] - 1e-12
+                     and -net <= par[DIS_LIM] + 1e-9)
+        t_prev = par[FR_A] * t_prev + par[FR_B] * u_fr[k] + par[FR_D] * t_house[k]
+        ok[k] = ok[k] and t_prev >= par[T_LO] - 1e-9
+        t_out[k], e_out[k] = t_prev, e_prev
+
+
+def simulate(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray, u_s: np.ndarray,
+             fast: np.ndarray | None = None, par: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``problem.simulate_model``, compiled: the same (gamma, t_fr, e_bat, feasible), bit
+    for bit (``tests/unit/test_dp_kernels.py``), in microseconds rather than a few hundred
+    of them. ``par`` is ``model_params(model)`` if the caller has it."""
+    n = len(u_fr)
+    f64 = np.float64
+    gamma, t, e, ok = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+    rollout(float(inputs.t_fr0_c), float(inputs.e_bat0_wh), np.asarray(u_fr, dtype=f64),
+            np.asarray(u_s, dtype=f64),
+            np.zeros(n, dtype=np.bool_) if fast is None else np.asarray(fast, dtype=np.bool_),
+            np.asarray(inputs.pv_wh, dtype=f64), np.asarray(inputs.t_house_c, dtype=f64),
+            np.asarray(inputs.secondary_wh, dtype=f64),
+            model_params(model) if par is None else par, gamma, t, e, ok)
+    return gamma, t, e, ok
+
+
 KERNELS = {"reachable_rows": reachable_rows, "backward_2d": backward_2d, "forward_2d": forward_2d,
-           "backward_1d": backward_1d, "forward_1d": forward_1d}
+           "backward_1d": backward_1d, "forward_1d": forward_1d, "rollout": rollout}
 """The entry points (each compiles its helpers)."""
 
 

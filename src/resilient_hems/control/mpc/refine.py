@@ -87,7 +87,8 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
         u_s, fast = compiled_passes(model, inputs, table, lo, hi, step_wh, cells, u_fr)
     if u_s is None:
         return None
-    gamma, t_fr, e_bat, ok = simulate_model(model, inputs, plan.u_fr, u_s, fast)
+    replay = simulate_model if kernel == "numpy" else kern.simulate
+    gamma, t_fr, e_bat, ok = replay(model, inputs, plan.u_fr, u_s, fast)
     if not ok.all():
         return None
     value = objective(model, u_s, gamma, t_fr, e_bat)
