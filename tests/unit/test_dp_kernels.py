@@ -6,6 +6,8 @@ a battery far larger than the paper's."""
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 import tracemalloc
 
 import numpy as np
@@ -18,7 +20,7 @@ from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc import dpkernels as kern
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp, warm_up_kernels
 from resilient_hems.control.mpc.dpcore import TOL_E, TOL_G, ActionTable
-from resilient_hems.control.mpc.dpgrid import action_table
+from resilient_hems.control.mpc.dpgrid import action_table, stages
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
@@ -75,6 +77,32 @@ def test_compiled_rollout_is_simulate_model(problem, data) -> None:
                                kern.simulate(model, inputs, u_fr, u_s, fast), expected,
                                strict=True):
         np.testing.assert_array_equal(got, want, err_msg=name)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problems())
+def test_reachable_rows_are_the_same_compiled_or_not(problem) -> None:
+    model, inputs = problem
+    has_u = action_table(model, inputs).has_u()
+    fast, slow = (stages(model, inputs, DPGrid(kernel=k), has_u) for k in ("numba", "numpy"))
+    np.testing.assert_array_equal(fast.rows, slow.rows)
+
+
+def test_the_numpy_passes_run_without_numba() -> None:
+    """numba and its runtime (about 120 MB) are imported only by the compiled passes: an
+    MPC day on the numpy passes (variant mpc_numpy) never loads them."""
+    code = (
+        "import sys\n"
+        "from resilient_hems.config import ScenarioConfig\n"
+        "from resilient_hems.studies.scenario import run_scenario\n"
+        "cfg = ScenarioConfig().updated(simulation={'days': 0.25})\n"
+        "r = run_scenario(cfg, 'mpc_numpy')\n"
+        "assert r.metrics['steps'] == 36, r.metrics['steps']\n"
+        "print('numba' in sys.modules, 'llvmlite' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == ["False", "False"], out.stderr
 
 
 def _scalar_actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[tuple]]:

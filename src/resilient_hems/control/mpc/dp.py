@@ -112,9 +112,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from resilient_hems.control.mpc import dpkernels as kern
 from resilient_hems.control.mpc import dpnumpy
-from resilient_hems.control.mpc.dpcore import SNAP_2D, Action, ActionTable
+from resilient_hems.control.mpc.dpcore import (
+    SNAP_2D,
+    Action,
+    ActionTable,
+    compiled,
+    model_params,
+    stage_layout,
+)
 from resilient_hems.control.mpc.dpgrid import (
     DEFAULT_GRID,
     DPGrid,
@@ -161,7 +167,7 @@ def _problem(model: ControllerModel, inputs: HorizonInputs, kernel: Kernel) -> _
     check(model, inputs)
     table = action_table(model, inputs)  # the same for every pass: not grid-dependent
     return _Problem(model, inputs, table, table.has_u(),
-                    table.lists() if kernel == "numpy" else None, kern.model_params(model))
+                    table.lists() if kernel == "numpy" else None, model_params(model))
 
 
 @dataclass
@@ -188,7 +194,8 @@ def _sweep_compiled(pb: _Problem, st: Stages, ew: EWindows
     model, inputs, n = st.model, st.inputs, st.model.n
     lo, hi = ew.lo.astype(np.int64), ew.hi.astype(np.int64)
     rows = st.rows.astype(np.int64)
-    base, n_rows, n_cols = kern.stage_layout(rows, lo, hi)
+    base, n_rows, n_cols = stage_layout(rows, lo, hi)
+    kern = compiled()
     vals = np.empty(int(base[-1]), dtype=st.dtype)
     scratch = (int(n_rows.max()), int(n_cols.max()))
     g = np.empty(scratch, dtype=st.dtype)
@@ -232,7 +239,7 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
 
 def _replay(kernel: Kernel) -> Callable[..., tuple[np.ndarray, ...]]:
     """``simulate_model``, or its compiled copy (the same numbers) with the kernels."""
-    return simulate_model if kernel == "numpy" else kern.simulate
+    return simulate_model if kernel == "numpy" else compiled().simulate
 
 
 def _rank_plan(plan: Plan) -> tuple[bool, float]:
@@ -368,7 +375,7 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
     _sweep_compiled(pb, stages(m, inp, grid, pb.has_u), windows)
     warm_refine(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
-    kern.simulate(m, inp, np.ones(3), np.ones(3))
+    compiled().simulate(m, inp, np.ones(3), np.ones(3))
     _WARM.add(dtype)
     return time.perf_counter() - t0
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import NamedTuple
 
 import numpy as np
@@ -133,3 +134,37 @@ def lerp(a: float, b: float, f: float) -> float:
     """a + f (b - a), exact at f = 1: with a = 1e30 (infeasible) the difference would
     cancel to 0."""
     return b if f == 1.0 else a + f * (b - a)
+
+
+(E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D, E_ON,
+ ETA_INV, G_MIN, G_MAX, DIS_LIM) = range(18)
+
+
+def model_params(model: ControllerModel) -> np.ndarray:
+    """The model's numbers as one float64 vector, indexed by E_LO, E_HI, ... above: what
+    the compiled kernels (``dpkernels``) read."""
+    b, w, f = model.battery, model.weights, model.fridge
+    return np.array([b.e_lo_wh, b.e_hi_wh, b.eta_charge, b.eta_discharge, b.charge_limit_wh,
+                     w.battery, w.gamma, w.fast, w.secondary, model.t_lo_c, f.a, f.b_on_c,
+                     f.d, f.energy_on_wh, model.eta_inverter, model.gamma_min,
+                     model.gamma_max, b.discharge_limit_wh], dtype=np.float64)
+
+
+def stage_layout(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(base, n_rows, n_cols): stage k's values are the n_rows[k] x n_cols[k] row-major
+    block at base[k] of one flat buffer."""
+    n_rows = (rows[:, 1] - rows[:, 0] + 1).astype(np.int64)
+    n_cols = (hi - lo + 1).astype(np.int64)
+    base = np.zeros(len(n_rows) + 1, dtype=np.int64)
+    base[1:] = np.cumsum(n_rows * n_cols)
+    return base, n_rows, n_cols
+
+
+def compiled() -> ModuleType:
+    """The compiled kernels (``dpkernels``), imported on first use: numba and its runtime
+    take about 120 MB of a process's memory, which the numpy passes (``DPGrid.kernel =
+    "numpy"``) do without."""
+    from resilient_hems.control.mpc import dpkernels
+
+    return dpkernels

@@ -26,9 +26,9 @@ from resilient_hems.control.mpc.dpcore import (
     TOL_T,
     Action,
     ActionTable,
+    compiled,
     lerp,
 )
-from resilient_hems.control.mpc.dpkernels import reachable_rows
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs
 from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid
 from resilient_hems.models.fridge import next_temperature_c
@@ -231,9 +231,33 @@ def stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid, has_u: n
              ).astype(dt)
     # reachable rows per stage (closed under the dynamics)
     i0 = min(max(bisect.bisect_right(tg.tolist(), t0) - 1, 0), nt - 2)
-    rows = reachable_rows(t_idx, first_ok, has_u, i0)
+    reach = reachable_rows if grid.kernel == "numpy" else compiled().reachable_rows
+    rows = reach(t_idx, first_ok, has_u, i0)
     offsets = np.where(sec_on, -w.secondary * model.time_weights, 0.0).tolist()
     return Stages(model, inputs, dt, tg, t_idx, t_wt, first_ok, slack, rows, has_u, offsets)
+
+
+def reachable_rows(t_idx: np.ndarray, first_ok: np.ndarray, has_u: np.ndarray, i0: int
+                   ) -> np.ndarray:
+    """Rows per stage closed under the dynamics: stage 0 is the cell of T0 (rows i0, i0+1),
+    stage k+1 the hull of the successor cells of stage k's rows; (N+1, 2). The numpy
+    passes' copy of ``dpkernels.reachable_rows`` (the same rows)."""
+    n, nt = t_idx.shape[0], t_idx.shape[2]
+    rows = np.empty((n + 1, 2), np.int64)
+    rows[0] = i0, i0 + 1
+    r0, r1 = i0, i0 + 1
+    ok, has = first_ok.tolist(), has_u.tolist()
+    for k in range(n):
+        lo_i, hi_i = nt, -1
+        for u in (0, 1):
+            fr = max(r0, ok[k][u])
+            if fr <= r1 and has[k][u]:
+                lo_i = min(lo_i, int(t_idx[k, u, fr]))
+                hi_i = max(hi_i, int(t_idx[k, u, r1]) + 1)
+        if hi_i >= 0:
+            r0, r1 = lo_i, hi_i
+        rows[k + 1] = r0, r1
+    return rows
 
 
 def full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> EWindows:

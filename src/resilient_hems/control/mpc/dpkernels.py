@@ -30,34 +30,33 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from resilient_hems.control.mpc.dpcore import BIG, CLIP_EPS, EDGE, TOL_E, TOL_T
+from resilient_hems.control.mpc.dpcore import (
+    BIG,
+    CLIP_EPS,
+    DIS_LIM,
+    E_HI,
+    E_LO,
+    E_ON,
+    EDGE,
+    ETA_C,
+    ETA_D,
+    ETA_INV,
+    FR_A,
+    FR_B,
+    FR_D,
+    G_MAX,
+    G_MIN,
+    T_LO,
+    TOL_E,
+    TOL_T,
+    UNIT,
+    W_BAT,
+    W_FAST,
+    W_GAM,
+    W_SEC,
+    model_params,
+)
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs
-
-# ---- the model's numbers as one float64 vector (index names below) ------------------------
-
-(E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D, E_ON,
- ETA_INV, G_MIN, G_MAX, DIS_LIM) = range(18)
-
-
-def model_params(model: ControllerModel) -> np.ndarray:
-    """The numbers the kernels read, indexed by E_LO, E_HI, ... above."""
-    b, w, f = model.battery, model.weights, model.fridge
-    return np.array([b.e_lo_wh, b.e_hi_wh, b.eta_charge, b.eta_discharge, b.charge_limit_wh,
-                     w.battery, w.gamma, w.fast, w.secondary, model.t_lo_c, f.a, f.b_on_c,
-                     f.d, f.energy_on_wh, model.eta_inverter, model.gamma_min,
-                     model.gamma_max, b.discharge_limit_wh], dtype=np.float64)
-
-
-def stage_layout(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(base, n_rows, n_cols): stage k's values are the n_rows[k] x n_cols[k] row-major
-    block at base[k] of one flat buffer."""
-    n_rows = (rows[:, 1] - rows[:, 0] + 1).astype(np.int64)
-    n_cols = (hi - lo + 1).astype(np.int64)
-    base = np.zeros(len(n_rows) + 1, dtype=np.int64)
-    base[1:] = np.cumsum(n_rows * n_cols)
-    return base, n_rows, n_cols
-
 
 # ---- shared steps ------------------------------------------------------------------------
 

@@ -30,14 +30,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from resilient_hems.control.mpc import dpkernels as kern
 from resilient_hems.control.mpc.dpcore import (
     BIG,
     EDGE,
     SNAP_1D,
     Action,
     ActionTable,
+    compiled,
     lerp,
+    model_params,
     shift,
     successor,
 )
@@ -87,7 +88,7 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
         u_s, fast = compiled_passes(model, inputs, table, lo, hi, step_wh, cells, u_fr)
     if u_s is None:
         return None
-    replay = simulate_model if kernel == "numpy" else kern.simulate
+    replay = simulate_model if kernel == "numpy" else compiled().simulate
     gamma, t_fr, e_bat, ok = replay(model, inputs, plan.u_fr, u_s, fast)
     if not ok.all():
         return None
@@ -109,7 +110,7 @@ def compiled_passes(model: ControllerModel, inputs: HorizonInputs, tab: ActionTa
     base = np.zeros(n + 2, dtype=np.int64)
     base[1:] = np.cumsum(hi - lo + 1)
     vals = np.empty(int(base[-1]))
-    par = kern.model_params(model)
+    kern, par = compiled(), model_params(model)
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     if not kern.backward_1d(tab.start, tab.u_fr, tab.u_s, tab.delta, tab.cost, u_fr, lo, hi,
