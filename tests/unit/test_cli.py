@@ -83,3 +83,23 @@ def _results(summary: dict) -> dict:
         name: {k: v for k, v in m.items() if not k.startswith("solve_time_s")}
         for name, m in summary.items()
     }
+
+
+def test_progress_in_a_log_is_plain_lines_throttled_with_time_left(capsys, monkeypatch):
+    """Where stderr is not a terminal rich draws no bar: a line at the first update, then
+    at most one per interval, always one at the end, with the time left from the rate of
+    the work done in this run (work found done counts for nothing)."""
+    from resilient_hems.cli import common
+
+    clock = iter([0.0, 0.0, 10.0, 40.0, 41.0, 80.0])
+    monkeypatch.setattr(common.time, "monotonic", lambda: next(clock))
+    report = common.log_progress("windows", every_s=30.0)  # created at t = 0
+    report(10, 110)  # t = 0: 10 found done
+    report(20, 110)  # t = 10: throttled
+    report(40, 110)  # t = 40: 30 done in 40 s -> 70 left take ~93 s
+    report(50, 110)  # t = 41: throttled
+    report(110, 110)  # t = 80: the end, always
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["windows: 10/110 (9 %), 0 s",
+                     "windows: 40/110 (36 %), 40 s, about 93 s left",
+                     "windows: 110/110 (100 %), 80 s"]

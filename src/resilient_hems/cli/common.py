@@ -4,6 +4,8 @@ option."""
 
 from __future__ import annotations
 
+import math
+import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -48,8 +50,34 @@ def note(text: str) -> None:
     err_console.print(f"[bold]note:[/] {text}", highlight=False)
 
 
+def log_progress(name: str, every_s: float = 30.0) -> Callable[[int, int], None]:
+    """Progress as plain lines, for a log rather than a terminal (where rich draws no bar):
+    "name: done/total (pct %), elapsed, time left" at most every ``every_s`` and at the end."""
+    t0 = time.monotonic()
+    state = {"last": -math.inf, "first_done": None}
+
+    def report(done: int, total: int) -> None:
+        now = time.monotonic()
+        if state["first_done"] is None:
+            state["first_done"] = done  # work found done is no speed
+        if done < total and now - state["last"] < every_s:
+            return
+        state["last"] = now
+        elapsed = now - t0
+        line = f"{name}: {done}/{total} ({100.0 * done / max(total, 1):.0f} %), {elapsed:.0f} s"
+        ran = done - state["first_done"]
+        if ran > 0 and done < total:
+            line += f", about {elapsed / ran * (total - done):.0f} s left"
+        err_console.print(line, highlight=False)
+
+    return report
+
+
 @contextmanager
 def progress_bars() -> Iterator[Callable[[str, int], Callable[[int, int], None]]]:
+    if not err_console.is_terminal:
+        yield log_progress
+        return
     with Progress(
         TextColumn("{task.description:>16}"),
         BarColumn(),

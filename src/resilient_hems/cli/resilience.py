@@ -25,6 +25,7 @@ from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
     err_console,
+    log_progress,
     out_console,
     user_errors,
 )
@@ -202,12 +203,16 @@ def resilience(
         t0 = time.perf_counter()
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
-                      console=err_console) as bars:
+                      console=err_console, disable=not err_console.is_terminal) as bars:
             bar = bars.add_task("windows", total=None)
             started = False
+            log = None if err_console.is_terminal else log_progress("windows")
 
             def progress(done: int, total: int) -> None:
                 nonlocal started
+                if log is not None:
+                    log(done, total)
+                    return
                 if not started:  # tasks found done are no speed: keep them out of "left"
                     bars.reset(bar, total=total, completed=done)
                     started = True
