@@ -452,6 +452,9 @@ class WarmDP:
                 float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
             return None
         u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
+        # served only where there is demand now (a forecast may have changed), so that J
+        # counts no reward for a load that is not there
+        u_s *= np.asarray(inputs.secondary_wh[:m.n]) > 0
         fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
         gamma, t_fr, e_bat, ok = _replay(self.grid.kernel)(m, inputs, u_fr, u_s, fast)
         if not ok.all():
