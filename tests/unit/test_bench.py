@@ -225,3 +225,18 @@ def test_every_solve_summary_certifies_against_the_bound() -> None:
     # HiGHS found better plans than the shipped J on steps 1 and 2 (2 and 10 units)
     assert out["n_highs_better"] == 2
     assert out["gap_vs_highs_max"] == pytest.approx(0.01)
+
+
+def test_a_case_process_peak_memory_is_its_own_not_its_parents() -> None:
+    """ru_maxrss survives exec: a small child of a big parent read the parent's peak.
+    Here the parent holds 400 MB when it starts a child that imports next to nothing."""
+    import subprocess
+    import sys
+
+    ballast = np.ones(50_000_000)  # 400 MB, touched
+    code = ("from resilient_hems.studies.bench.environment import peak_rss_mb; "
+            "print(peak_rss_mb())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert float(out.stdout) < 200.0, out.stdout
+    assert ballast.sum() == 50_000_000

@@ -88,7 +88,16 @@ def environment() -> dict[str, Any]:
 
 
 def peak_rss_mb() -> float:
-    """Peak resident memory of this process [MB]."""
+    """Peak resident memory of this process [MB]: on Linux the high-water mark of its own
+    address space (``VmHWM``), because ``ru_maxrss`` survives exec and so reports the
+    parent's memory at the fork when that was larger (a 200 MB case process started by a
+    300 MB benchmark read 303 MB); elsewhere ``ru_maxrss``."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss / 2**20 if sys.platform == "darwin" else rss / 1024.0
 

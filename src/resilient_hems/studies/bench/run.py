@@ -12,8 +12,8 @@ import numpy as np
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.factory import variant_config
-from resilient_hems.control.mpc import dpkernels
 from resilient_hems.control.mpc.dp import warm_up_kernels
+from resilient_hems.control.mpc.dpcore import compiled
 from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.sim.loop import Progress
@@ -77,7 +77,7 @@ def run_bench(
     # the kernels' first call (a compile on a fresh machine, else a load from the disk
     # cache), once and on its own; each case process loads them again in its build step
     kernels = {"first_call_s": warm_up_kernels(controller_model(main_cfg)),
-               "entry_points": dpkernels.compile_report()}
+               "entry_points": compiled().compile_report()}
 
     def bar(name: str, total: int) -> Progress | None:
         return None if progress is None else progress(name, total)
