@@ -183,6 +183,13 @@ def test_quick_run_writes_every_promised_field(tmp_path: Path) -> None:
     assert q["objective_gap"]["n_samples"] == len(q["samples"]) >= 1
     every = data["every_solve"]
     assert every["check_every"] == 24 and every["n_solves"] == 144
+    # every compared case is checked on its own inputs: with size A's PV under size F's
+    # battery the loop's J "beat" the 4x finer DP on all 6 steps (median gap -0.22 %)
+    assert set(data["every_solve_by_case"]) == {"mpc", "mpc_paper", "mpc_size_f"}
+    assert data["every_solve_by_case"]["mpc"] == every
+    for case in data["every_solve_by_case"].values():
+        assert case["n_compared"] == 6 and case["gap_median"] > -1e-4
+        assert case["n_better_than_fine"] <= 3
     assert every["n_checked"] == every["n_compared"] == 6  # steps 0, 24, ..., 120
     assert every["gap_median"] <= every["gap_p95"] <= every["gap_max"]
     gaps = [w["gap_vs_fine"] for w in every["worst"]]

@@ -105,6 +105,7 @@ def run_bench(
     runs: dict[str, tuple[CaseSpec, dict[str, Any]]] = {}
     comparisons: dict[str, Any] = {}
     every_solve = None
+    every_by_case: dict[str, Any] = {}
     quality = None
     quality_cases: list[dict[str, Any]] = []
 
@@ -129,6 +130,7 @@ def run_bench(
             "comparisons": list(comparisons.values()),
             "quality": quality,
             "every_solve": every_solve,
+            "every_solve_by_case": every_by_case,
         }
 
     def done_so_far() -> None:
@@ -139,19 +141,23 @@ def run_bench(
         runs[spec.name] = (spec, run(spec))
         done_so_far()
 
-    exo = build_exogenous(main_cfg) if any(n in MPC_CASES for n in runs) else None
+    # each case's own inputs: size F's PV is twice system A's
+    exos = {name: build_exogenous(spec.cfg) for name, (spec, _) in runs.items()
+            if name in COMPARED}
     for name, (spec, res) in runs.items():
-        if name not in COMPARED or exo is None:
+        if name not in exos:
             continue
         n_samples = len(range(0, len(res["ts"]), opts.sample_every))
-        comparisons[name] = compare_on_sample(name, spec, res, exo, opts, methods,
+        comparisons[name] = compare_on_sample(name, spec, res, exos[name], opts, methods,
                                               bar(f"sample {name}", n_samples))
         done_so_far()
-    if "mpc" in runs and exo is not None:
-        spec, res = runs["mpc"]
+    for name, (spec, res) in runs.items():
+        if name not in exos:
+            continue
         n_checked = len(range(0, len(res["ts"]), opts.check_every))
-        every_solve = every_solve_check("mpc", spec, res, exo, opts,
-                                        bar("every solve vs finer grid", n_checked))
+        every_by_case[name] = every_solve_check(name, spec, res, exos[name], opts,
+                                                bar(f"every solve {name}", n_checked))
+        every_solve = every_by_case.get("mpc")
         done_so_far()
 
     if "quality" in opts.cases:
@@ -207,11 +213,13 @@ def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
             s = comp["stats"]["shipped"]
             add(f"{pre}sampled solves proven within it by a HiGHS bound",
                 f"{s['n_proven_within_guarantee']}/{s['n']}", "reported", True)
-        every = result.get("every_solve") if name == "mpc" else None
+        every = (result.get("every_solve_by_case") or {}).get(name)
+        if every is None and name == "mpc":
+            every = result.get("every_solve")
         if every is not None and every["n_compared"]:
-            at_most(f"every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
+            at_most(f"{pre}every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
                     every["gap_max"], TARGETS["every_solve_gap"])
-            add("solves above the guarantee (reported by step in the JSON)",
+            add(f"{pre}solves above the guarantee (reported by step in the JSON)",
                 every["n_above_guarantee"], "reported", True)
             if every.get("certify_limit_s") is not None:
                 add(f"every solve proven within {GUARANTEE_REL_GAP:g} by a HiGHS bound "
