@@ -107,7 +107,6 @@ passes), ``refine`` (the refinement), ``dpcore`` (what they share); this one run
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -119,6 +118,7 @@ from resilient_hems.control.mpc.dpcore import (
     ActionTable,
     compiled,
     model_params,
+    replay,
     stage_layout,
 )
 from resilient_hems.control.mpc.dpgrid import (
@@ -141,7 +141,6 @@ from resilient_hems.control.mpc.problem import (
     HorizonInputs,
     Plan,
     objective,
-    simulate_model,
 )
 from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
 from resilient_hems.control.mpc.refine import compiled_passes as warm_refine
@@ -222,7 +221,7 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
         u_fr, u_s, fast, feasible, stage0, n_states = _sweep_numpy(pb, st, ew)
     else:
         u_fr, u_s, fast, feasible, stage0, n_states = _sweep_compiled(pb, st, ew)
-    gamma, t_fr, e_bat, ok = _replay(kernel)(model, inputs, u_fr, u_s, fast)
+    gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, u_fr, u_s, fast)
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
     v0 = interp(stage0, locate_t(st.tg.tolist(), t0, r0, r1),
@@ -235,11 +234,6 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
         gap=0.0,
     )
     return _Pass(plan, v0, n_states, *stage0.shape)
-
-
-def _replay(kernel: Kernel) -> Callable[..., tuple[np.ndarray, ...]]:
-    """``simulate_model``, or its compiled copy (the same numbers) with the kernels."""
-    return simulate_model if kernel == "numpy" else compiled().simulate
 
 
 def _rank_plan(plan: Plan) -> tuple[bool, float]:
@@ -456,7 +450,7 @@ class WarmDP:
         # counts no reward for a load that is not there
         u_s *= np.asarray(inputs.secondary_wh[:m.n]) > 0
         fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
-        gamma, t_fr, e_bat, ok = _replay(self.grid.kernel)(m, inputs, u_fr, u_s, fast)
+        gamma, t_fr, e_bat, ok = replay(self.grid.kernel)(m, inputs, u_fr, u_s, fast)
         if not ok.all():
             return None
         return Plan(u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,

@@ -7,13 +7,14 @@ same constants and step the battery the same way (``tests/unit/test_dp_kernels.p
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import NamedTuple
 
 import numpy as np
 
-from resilient_hems.control.mpc.problem import ControllerModel
+from resilient_hems.control.mpc.problem import ControllerModel, simulate_model
 from resilient_hems.models.battery import bus_step_wh
 
 TOL_E = 1e-9
@@ -168,3 +169,9 @@ def compiled() -> ModuleType:
     from resilient_hems.control.mpc import dpkernels
 
     return dpkernels
+
+
+def replay(kernel: str) -> Callable[..., tuple[np.ndarray, ...]]:
+    """How a pass replays a plan: ``simulate_model``, or with the kernels its compiled copy
+    (the same numbers, ``dpkernels.simulate``)."""
+    return simulate_model if kernel == "numpy" else compiled().simulate

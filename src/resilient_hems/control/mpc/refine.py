@@ -39,6 +39,7 @@ from resilient_hems.control.mpc.dpcore import (
     compiled,
     lerp,
     model_params,
+    replay,
     shift,
     successor,
 )
@@ -47,7 +48,6 @@ from resilient_hems.control.mpc.problem import (
     HorizonInputs,
     Plan,
     objective,
-    simulate_model,
 )
 from resilient_hems.messages import SolveStatus
 
@@ -88,8 +88,7 @@ def refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
         u_s, fast = compiled_passes(model, inputs, table, lo, hi, step_wh, cells, u_fr)
     if u_s is None:
         return None
-    replay = simulate_model if kernel == "numpy" else compiled().simulate
-    gamma, t_fr, e_bat, ok = replay(model, inputs, plan.u_fr, u_s, fast)
+    gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, plan.u_fr, u_s, fast)
     if not ok.all():
         return None
     value = objective(model, u_s, gamma, t_fr, e_bat)

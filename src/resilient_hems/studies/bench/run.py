@@ -104,7 +104,6 @@ def run_bench(
         specs.append(CaseSpec("baseline", main_cfg, "baseline"))
     runs: dict[str, tuple[CaseSpec, dict[str, Any]]] = {}
     comparisons: dict[str, Any] = {}
-    every_solve = None
     every_by_case: dict[str, Any] = {}
     quality = None
     quality_cases: list[dict[str, Any]] = []
@@ -129,7 +128,7 @@ def run_bench(
             "cases": cases + quality_cases,
             "comparisons": list(comparisons.values()),
             "quality": quality,
-            "every_solve": every_solve,
+            "every_solve": every_by_case.get("mpc"),
             "every_solve_by_case": every_by_case,
         }
 
@@ -157,7 +156,6 @@ def run_bench(
         n_checked = len(range(0, len(res["ts"]), opts.check_every))
         every_by_case[name] = every_solve_check(name, spec, res, exos[name], opts,
                                                 bar(f"every solve {name}", n_checked))
-        every_solve = every_by_case.get("mpc")
         done_so_far()
 
     if "quality" in opts.cases:
@@ -213,9 +211,7 @@ def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
             s = comp["stats"]["shipped"]
             add(f"{pre}sampled solves proven within it by a HiGHS bound",
                 f"{s['n_proven_within_guarantee']}/{s['n']}", "reported", True)
-        every = (result.get("every_solve_by_case") or {}).get(name)
-        if every is None and name == "mpc":
-            every = result.get("every_solve")
+        every = result["every_solve_by_case"].get(name)
         if every is not None and every["n_compared"]:
             at_most(f"{pre}every solve ({every['n_compared']}): max J gap vs the 4x finer DP",
                     every["gap_max"], TARGETS["every_solve_gap"])
