@@ -2,6 +2,7 @@
 step of a 1-day closed loop, in a fresh interpreter per kernel choice.
 
     python benchmarks/memory_breakdown.py            # the compiled DP (default)
+    HEMS_KERNELS=jit python benchmarks/memory_breakdown.py   # its kernels on numba's JIT
     python benchmarks/memory_breakdown.py numpy      # the numpy DP (solver dp_numpy)
 
 Each line is "step: +delta MB = peak MB". Numbers are for the machine and versions it
@@ -42,11 +43,15 @@ def main() -> None:
     exo = build_exogenous(cfg)
     step("build the inputs (weather read, PV, house)")
     controller = make_controller(cfg, kind)
-    step(f"build the {kind} controller" + (" (numba imported, kernels loaded)"
-                                             if kind == "mpc" else ""))
+    step(f"build the {kind} controller" + (" (kernels loaded)" if kind == "mpc" else ""))
     run_closed_loop(cfg, controller, exo)
     step("run the 1-day closed loop")
-    print(f"numba loaded: {'numba' in sys.modules}; peak {peak_mb():.1f} MB")
+    kernels = ""
+    if kind == "mpc":
+        from resilient_hems.control.mpc.dpcore import compiled
+
+        kernels = f"kernels: {compiled().kind}; "
+    print(f"{kernels}numba loaded: {'numba' in sys.modules}; peak {peak_mb():.1f} MB")
 
 
 if __name__ == "__main__":

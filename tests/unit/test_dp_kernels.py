@@ -19,7 +19,13 @@ from test_dp import _problems
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc import dpkernels as kern
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp, warm_up_kernels
-from resilient_hems.control.mpc.dpcore import TOL_E, TOL_G, ActionTable
+from resilient_hems.control.mpc.dpcore import (
+    TOL_E,
+    TOL_G,
+    ActionTable,
+    model_params,
+    simulate_compiled,
+)
 from resilient_hems.control.mpc.dpgrid import action_table, stages
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
@@ -48,7 +54,7 @@ def test_kernel_steps_are_the_models_steps(paper: bool) -> None:
     exactly, at random states, flows (surplus and deficit, near e_hi) and caps."""
     cfg = ScenarioConfig().updated(controller={"controller_model": "paper"}) if paper else None
     model = MODEL if cfg is None else controller_model(cfg)
-    b, par = model.battery, kern.model_params(model)
+    b, par = model.battery, model_params(model)
     rng = np.random.default_rng(7)
     for _ in range(2000):
         e = float(rng.uniform(b.e_lo_wh, b.e_hi_wh))
@@ -65,7 +71,7 @@ def test_kernel_steps_are_the_models_steps(paper: bool) -> None:
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_problems(), st.data())
 def test_compiled_rollout_is_simulate_model(problem, data) -> None:
-    """kern.simulate replays any decisions (including infeasible ones: overdrawn battery,
+    """simulate_compiled replays any decisions (including infeasible ones: overdrawn battery,
     a frozen fridge, fast charging) exactly as simulate_model does."""
     model, inputs = problem
     n = model.n
@@ -74,7 +80,7 @@ def test_compiled_rollout_is_simulate_model(problem, data) -> None:
     fast = np.array(data.draw(bits)) > 0.5
     expected = simulate_model(model, inputs, u_fr, u_s, fast)
     for name, got, want in zip(("gamma", "t_fr", "e_bat", "ok"),
-                               kern.simulate(model, inputs, u_fr, u_s, fast), expected,
+                               simulate_compiled(model, inputs, u_fr, u_s, fast), expected,
                                strict=True):
         np.testing.assert_array_equal(got, want, err_msg=name)
 
@@ -201,12 +207,3 @@ def test_a_very_large_battery_keeps_the_grid_bounded() -> None:
     assert plan.info["n_e"] <= 2 * 4 * grid.tube_half_width_wh / grid.e_step_wh + 3
     assert peak < 100e6, f"{peak / 1e6:.0f} MB"
 
-
-def test_compile_report_names_every_kernel() -> None:
-    warm_up_kernels(MODEL)
-    report = kern.compile_report()
-    assert set(report) == {"reachable_rows", "backward_2d", "forward_2d", "backward_1d",
-                           "forward_1d", "rollout"}
-    for entry in report.values():
-        assert entry["signatures"] >= 1
-        assert entry["cache_hits"] + entry["cache_misses"] >= 1

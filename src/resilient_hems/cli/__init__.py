@@ -21,6 +21,7 @@ from resilient_hems.cli import resilience, sizing
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
+    err_console,
     note,
     out_console,
     progress_bars,
@@ -218,6 +219,27 @@ def bench(
         if json_path is not None:
             write_json(json_path, result)
             out_console.print(f"wrote {json_path} in {result['bench_wall_s']:.0f} s")
+
+
+@app.command()
+def kernels() -> None:
+    """Build the MPC's compiled kernels if missing (once per machine, about 25 s) and show
+    which run: built ahead of time, or numba's JIT, and why."""
+    from resilient_hems.control.mpc.dpcore import compiled
+
+    with user_errors():
+        if not err_console.is_terminal:
+            err_console.print("kernels: loading, or building (about 25 s the first time)")
+        with err_console.status("kernels: loading, or building (about 25 s the first time)"):
+            report = compiled().report()
+    where = report["path"] or "numba's cache (NUMBA_CACHE_DIR, or beside dpkernels.py)"
+    built = f" in {report['build_s']:.1f} s" if report["build_s"] else ""
+    for line in (f"kernels: {report['detail']}{built}", f"module: {where}"):
+        out_console.print(line, highlight=False, soft_wrap=True)
+    if report["kind"] == "aot":
+        sigs = ", ".join(f"{name} {e['signatures']}"
+                         for name, e in report["entry_points"].items())
+        out_console.print(f"signatures built: {sigs}", highlight=False, soft_wrap=True)
 
 
 def main() -> None:

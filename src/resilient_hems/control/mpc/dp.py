@@ -72,7 +72,8 @@ Speed (a 144-step solve takes a few milliseconds warm-started, refinement includ
 one core: ``hems bench`` measures it; the same passes in plain numpy, ``DPGrid.kernel =
 "numpy"``, take about 25 ms):
 
-* The passes run as compiled loops (``dpkernels``, numba, cached on disk) that compute the
+* The passes run as compiled loops (``dpkernels``; built ahead of time into an extension
+  module once per machine, ``dpaot``, else numba's JIT cached on disk) that compute the
   same numbers in the same order as the numpy passes (``dpnumpy``); the structure below is
   what makes either fast.
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
@@ -101,7 +102,8 @@ term) and V is close to linear in T there, so a coarse spacing loses little; set
 ``t_coarse_step_c = t_step_c`` for a uniform grid. Below t_lo nothing is feasible.
 
 Modules: ``dpgrid`` (grid, actions, stages, windows), ``dpkernels`` and ``dpnumpy`` (the
-passes), ``refine`` (the refinement), ``dpcore`` (what they share); this one runs a solve.
+passes; ``dpaot`` builds and loads ``dpkernels`` ahead of time), ``refine`` (the
+refinement), ``dpcore`` (what they share); this one runs a solve.
 """
 
 from __future__ import annotations
@@ -119,6 +121,7 @@ from resilient_hems.control.mpc.dpcore import (
     compiled,
     model_params,
     replay,
+    simulate_compiled,
     stage_layout,
 )
 from resilient_hems.control.mpc.dpgrid import (
@@ -351,10 +354,11 @@ def _binds(model: ControllerModel, windows: EWindows, path: np.ndarray) -> bool:
 
 
 def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
-    """Compile the kernels for ``dtype`` values, or load them from numba's on-disk cache,
-    by running each once on a 3-step horizon of ``model``'s house; returns the seconds it
-    took (about 0.3 s from the cache; the first time on a machine, a compile of several
-    seconds). Done before a closed loop starts, so that no solve pays it against the
+    """Load the kernels (``dpcore.compiled``: the module built ahead of time, building it
+    the first time on a machine, about 25 s; else numba's JIT, compiling or loading from
+    its cache) and run each once for ``dtype`` values on a 3-step horizon of ``model``'s
+    house; returns the seconds it took (about 0.01 s when built, 0.3 s from the JIT's
+    cache). Done before a closed loop starts, so that no solve pays it against the
     deadline; a second call in the same process costs nothing."""
     t0 = time.perf_counter()
     if dtype in _WARM:
@@ -369,7 +373,7 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
     _sweep_compiled(pb, stages(m, inp, grid, pb.has_u), windows)
     warm_refine(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
-    compiled().simulate(m, inp, np.ones(3), np.ones(3))
+    simulate_compiled(m, inp, np.ones(3), np.ones(3))
     _WARM.add(dtype)
     return time.perf_counter() - t0
 

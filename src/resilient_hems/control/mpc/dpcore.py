@@ -1,21 +1,24 @@
 """What the two dynamic programmes (``dp`` over fridge temperature and battery energy,
 ``refine`` over battery energy alone) share: the tolerances, the action, an action's exact
 battery successor, the column shift an action makes on a stage's window of the E grid, and
-interpolation that is exact at the nodes. The compiled kernels (``dpkernels``) read the
-same constants and step the battery the same way (``tests/unit/test_dp_kernels.py``)."""
+interpolation that is exact at the nodes; and how the compiled kernels are had
+(``compiled``) and replay a plan. The kernels (``dpkernels``) read the same constants and
+step the battery the same way (``tests/unit/test_dp_kernels.py``)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import ModuleType
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from resilient_hems.control.mpc.problem import ControllerModel, simulate_model
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, simulate_model
 from resilient_hems.models.battery import bus_step_wh
+
+if TYPE_CHECKING:
+    from resilient_hems.control.mpc.dpaot import Kernels
 
 TOL_E = 1e-9
 """simulate_model's tolerance on e_lo and on the discharge cap [Wh]."""
@@ -162,16 +165,44 @@ def stage_layout(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return base, n_rows, n_cols
 
 
-def compiled() -> ModuleType:
-    """The compiled kernels (``dpkernels``), imported on first use: numba and its runtime
-    take about 120 MB of a process's memory, which the numpy passes (``DPGrid.kernel =
-    "numpy"``) do without."""
-    from resilient_hems.control.mpc import dpkernels
+def compiled() -> Kernels:
+    """The compiled kernels, obtained on first use (``dpaot.kernels``: the module built
+    ahead of time from ``dpkernels``, else numba's JIT of it). The numpy passes
+    (``DPGrid.kernel = "numpy"``) need neither."""
+    global _KERNELS
+    if _KERNELS is None:
+        from resilient_hems.control.mpc.dpaot import kernels
 
-    return dpkernels
+        _KERNELS = kernels()
+    return _KERNELS
+
+
+_KERNELS: Kernels | None = None
+
+
+def simulate_compiled(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray,
+                      u_s: np.ndarray, fast: np.ndarray | None = None,
+                      par: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``problem.simulate_model`` by the compiled roll-out (``dpkernels.rollout``): the
+    same (gamma, t_fr, e_bat, feasible), bit for bit (``tests/unit/test_dp_kernels.py``),
+    in microseconds rather than a few hundred of them. ``par`` is ``model_params(model)``
+    if the caller has it."""
+    n = len(u_fr)
+
+    def f64(x: Any) -> np.ndarray:
+        return np.ascontiguousarray(x, dtype=np.float64)
+
+    gamma, t, e, ok = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+    compiled().rollout(
+        float(inputs.t_fr0_c), float(inputs.e_bat0_wh), f64(u_fr), f64(u_s),
+        np.zeros(n, dtype=np.bool_) if fast is None else np.ascontiguousarray(fast, np.bool_),
+        f64(inputs.pv_wh), f64(inputs.t_house_c), f64(inputs.secondary_wh),
+        model_params(model) if par is None else par, gamma, t, e, ok)
+    return gamma, t, e, ok
 
 
 def replay(kernel: str) -> Callable[..., tuple[np.ndarray, ...]]:
     """How a pass replays a plan: ``simulate_model``, or with the kernels its compiled copy
-    (the same numbers, ``dpkernels.simulate``)."""
-    return simulate_model if kernel == "numpy" else compiled().simulate
+    (the same numbers, ``simulate_compiled``)."""
+    return simulate_model if kernel == "numpy" else simulate_compiled

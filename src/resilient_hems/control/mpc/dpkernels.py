@@ -16,10 +16,13 @@ bit, and the kernels' battery and fridge steps against ``models.battery.bus_step
 ``models.fridge.next_temperature_c``.
 
 The entry points release the GIL (``nogil``), so the closed loop's deadline watcher can run
-while a pass does. The first call in a fresh environment compiles (a few seconds, once per
-machine: numba writes the machine code next to this module, or under ``NUMBA_CACHE_DIR``);
-later processes load it (``compile_report`` tells which happened; ``dp.warm_up_kernels``
-does it before a closed loop starts).
+while a pass does. The passes do not call this module's functions directly: ``dpaot``
+builds them ahead of time into an extension module that loads without numba (about 100 MB
+less memory a process) and falls back to them, numba's JIT, if it cannot. Under the JIT the
+first call in a fresh environment compiles (a few seconds, once per machine: numba writes
+the machine code next to this module, or under ``NUMBA_CACHE_DIR``); later processes load
+it (``compile_report`` tells which happened; ``dp.warm_up_kernels`` does it before a closed
+loop starts).
 """
 
 from __future__ import annotations
@@ -54,9 +57,7 @@ from resilient_hems.control.mpc.dpcore import (
     W_FAST,
     W_GAM,
     W_SEC,
-    model_params,
 )
-from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs
 
 # ---- shared steps ------------------------------------------------------------------------
 
@@ -478,24 +479,6 @@ def rollout(t0, e0, u_fr, u_s, fast, pv, t_house, secondary, par, gamma, t_out, 
         t_prev = par[FR_A] * t_prev + par[FR_B] * u_fr[k] + par[FR_D] * t_house[k]
         ok[k] = ok[k] and t_prev >= par[T_LO] - 1e-9
         t_out[k], e_out[k] = t_prev, e_prev
-
-
-def simulate(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray, u_s: np.ndarray,
-             fast: np.ndarray | None = None, par: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``problem.simulate_model``, compiled: the same (gamma, t_fr, e_bat, feasible), bit
-    for bit (``tests/unit/test_dp_kernels.py``), in microseconds rather than a few hundred
-    of them. ``par`` is ``model_params(model)`` if the caller has it."""
-    n = len(u_fr)
-    f64 = np.float64
-    gamma, t, e, ok = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
-    rollout(float(inputs.t_fr0_c), float(inputs.e_bat0_wh), np.asarray(u_fr, dtype=f64),
-            np.asarray(u_s, dtype=f64),
-            np.zeros(n, dtype=np.bool_) if fast is None else np.asarray(fast, dtype=np.bool_),
-            np.asarray(inputs.pv_wh, dtype=f64), np.asarray(inputs.t_house_c, dtype=f64),
-            np.asarray(inputs.secondary_wh, dtype=f64),
-            model_params(model) if par is None else par, gamma, t, e, ok)
-    return gamma, t, e, ok
 
 
 KERNELS = {"reachable_rows": reachable_rows, "backward_2d": backward_2d, "forward_2d": forward_2d,

@@ -165,17 +165,27 @@ KERNEL_COLUMNS = ("compiled kernels", "value")
 
 
 def kernel_rows(result: dict[str, Any]) -> list[list[str]]:
-    """The kernels' first call in the bench process (counted once; each case process then
-    loads them from the disk cache in its build step)."""
+    """The kernels' first call in the bench process (counted once: a build or a JIT
+    compile there is cached on disk, and each case process loads them in its build
+    step)."""
     k = result.get("kernels")
     if not k:
         return []
     entries = k["entry_points"].values()
+    if k.get("kind") == "aot":
+        built = k.get("build_s")
+        how = (f"built ahead of time in {built:.1f} s, then cached on disk" if built
+               else "built ahead of time, loaded from the kernel cache")
+        how += f" ({sum(e['signatures'] for e in entries)} signatures; " \
+               f"{sum(e['jit_calls'] for e in entries)} calls left to numba's JIT)"
+        return [["first call s", f"{k['first_call_s']:.2f}"], ["how", how],
+                ["module", str(k.get("path"))]]
     misses = sum(e["cache_misses"] for e in entries)
     hits = sum(e["cache_hits"] for e in entries)
-    how = (f"compiled ({misses} entry points), then cached on disk" if misses
-           else f"loaded from the disk cache ({hits} entry points)")
-    return [["first call s", f"{k['first_call_s']:.2f}"], ["how", how]]
+    how = (f"numba's JIT: compiled ({misses} entry points), then cached on disk" if misses
+           else f"numba's JIT: loaded from the disk cache ({hits} entry points)")
+    return [["first call s", f"{k['first_call_s']:.2f}"], ["how", how],
+            ["why the JIT", str(k.get("detail"))]]
 
 
 def grid_rows(result: dict[str, Any]) -> list[list[str]]:

@@ -77,7 +77,7 @@ def run_bench(
     # the kernels' first call (a compile on a fresh machine, else a load from the disk
     # cache), once and on its own; each case process loads them again in its build step
     kernels = {"first_call_s": warm_up_kernels(controller_model(main_cfg)),
-               "entry_points": compiled().compile_report()}
+               **compiled().report()}
 
     def bar(name: str, total: int) -> Progress | None:
         return None if progress is None else progress(name, total)
