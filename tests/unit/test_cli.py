@@ -103,3 +103,36 @@ def test_progress_in_a_log_is_plain_lines_throttled_with_time_left(capsys, monke
     assert lines == ["windows: 10/110 (9 %), 0 s",
                      "windows: 40/110 (36 %), 40 s, about 93 s left",
                      "windows: 110/110 (100 %), 80 s"]
+
+
+def test_kernels_says_which_kernels_run_and_where() -> None:
+    res = runner.invoke(app, ["kernels"])
+    assert res.exit_code == 0, res.output
+    lines = dict(line.split(": ", 1) for line in res.stdout.splitlines())
+    assert lines["kernels"].startswith("built ahead of time")
+    assert lines["module"].endswith(".so") or lines["module"].endswith(".pyd")
+    assert "backward_2d 2" in lines["signatures built"]  # float32 and float64 values
+
+
+@pytest.mark.parametrize(("env", "rc", "needle"), [
+    ({"HEMS_KERNEL_CACHE": "{file}/kernels"},
+     0, "kernels: numba's JIT: the ahead-of-time build failed (cannot create the kernel cache"),
+    ({"HEMS_KERNEL_CACHE": "{file}/kernels", "HEMS_KERNELS": "aot"},
+     2, "error: the DP kernels could not be built ahead of time: cannot create"),
+    ({"HEMS_KERNELS": "fast"}, 2, "error: HEMS_KERNELS must be 'aot' or 'jit', got 'fast'"),
+])
+def test_kernels_that_cannot_be_built_are_told_in_a_line(tmp_path, env, rc, needle) -> None:
+    import os
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    env = {k: v.format(file=blocker) for k, v in env.items()}
+    out = subprocess.run([sys.executable, "-m", "resilient_hems.cli", "kernels"],
+                         env={**os.environ, "COLUMNS": "300", **env}, capture_output=True,
+                         text=True)
+    text = out.stdout + out.stderr
+    assert out.returncode == rc, text
+    assert needle in " ".join(text.split()), text
+    assert "Traceback" not in text

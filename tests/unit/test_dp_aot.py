@@ -200,7 +200,8 @@ def test_a_build_that_cannot_be_done_falls_back_to_the_jit_and_says_why(tmp_path
 
 def test_an_unknown_kernel_choice_is_refused(monkeypatch) -> None:
     monkeypatch.setenv("HEMS_KERNELS", "fast")
-    with pytest.raises(ValueError, match="HEMS_KERNELS must be 'aot' or 'jit', got 'fast'"):
+    with pytest.raises(dpaot.KernelBuildError,
+                       match="HEMS_KERNELS must be 'aot' or 'jit', got 'fast'"):
         dpaot.kernels()
 
 

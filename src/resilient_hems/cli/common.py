@@ -29,6 +29,7 @@ class UserError(Exception):
 
 @contextmanager
 def user_errors() -> Iterator[None]:
+    from resilient_hems.control.mpc.dpaot import KernelBuildError
     from resilient_hems.results import OutputError
     from resilient_hems.weather import WeatherError
 
@@ -38,7 +39,7 @@ def user_errors() -> Iterator[None]:
     shown, warnings.showwarning = warnings.showwarning, show
     try:
         yield
-    except (ConfigError, WeatherError, OutputError, UserError) as err:
+    except (ConfigError, WeatherError, OutputError, UserError, KernelBuildError) as err:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False)
         raise typer.Exit(2) from None
     finally:

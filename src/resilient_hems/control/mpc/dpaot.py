@@ -39,8 +39,9 @@ How:
   ``/proc/cpuinfo``, elsewhere the processor and host names), so machines that share a
   home directory each build their own.
 * If the module cannot be built or loaded, the JIT kernels are used (the same results,
-  about 100 MB more memory) and a warning says why, once per process; ``HEMS_KERNELS=jit``
-  chooses them outright, ``HEMS_KERNELS=aot`` makes a failed build an error.
+  about 100 MB more memory) and a warning says why, once per process (a process keeps the
+  kernels it first had: ``dpcore.compiled``); ``HEMS_KERNELS=jit`` chooses them outright,
+  ``HEMS_KERNELS=aot`` makes a failed build an error.
 """
 
 from __future__ import annotations
@@ -81,7 +82,9 @@ _SOURCES = tuple(_HERE / f for f in ("dpkernels.py", "dpcore.py", "dpaot.py", "d
 
 
 class KernelBuildError(RuntimeError):
-    """The ahead-of-time module could not be built or loaded."""
+    """The ahead-of-time module could not be built or loaded, where that was required
+    (``HEMS_KERNELS=aot``), or ``HEMS_KERNELS`` names neither choice: the command line
+    reports it in one line."""
 
 
 def cache_dir() -> Path:
@@ -113,11 +116,12 @@ def cpu_identity() -> str:
 
 def digest(sources: tuple[Path, ...] = _SOURCES, cpu: str | None = None) -> str:
     """What the machine code depends on: the kernels' source, the interpreter, numpy's
-    and numba's versions, the machine and its CPU (16 hex digits)."""
+    and numba's versions, the machine and its CPU (16 hex digits). The interpreter is its
+    full version string, so two Pythons sharing a home directory each build their own."""
     h = hashlib.sha256()
     for path in sources:
         h.update(path.read_bytes())
-    for part in (sys.implementation.cache_tag, platform.machine(), sys.platform,
+    for part in (sys.version, platform.machine(), sys.platform,
                  _version("numpy"), _version("numba"), _version("llvmlite"),
                  cpu_identity() if cpu is None else cpu):
         h.update(b"\0" + part.encode())
@@ -307,7 +311,7 @@ def kernels() -> Kernels:
     if choice == "jit":
         return _jit_kernels(f"numba's JIT, chosen by {KERNELS_ENV}=jit")
     if choice not in ("", "aot"):
-        raise ValueError(f"{KERNELS_ENV} must be 'aot' or 'jit', got {choice!r}")
+        raise KernelBuildError(f"{KERNELS_ENV} must be 'aot' or 'jit', got {choice!r}")
     try:
         folder, build_s = ensure_built()
         detail = ("built ahead of time now" if build_s is not None

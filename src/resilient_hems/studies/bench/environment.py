@@ -83,6 +83,8 @@ def environment() -> dict[str, Any]:
             "numpy": _version("numpy"),
             "scipy": _version("scipy"),
             "pandas": _version("pandas"),
+            "numba": _version("numba"),  # builds the kernels (dpaot), or runs them as a JIT
+            "llvmlite": _version("llvmlite"),
         },
     }
 
