@@ -31,18 +31,21 @@ then
   python=.venv/bin/python
 fi
 "$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
-# The MPC's kernels are built ahead of time (control/mpc/dpaot.py) with a C compiler and
-# Python's headers; without them they run on numba's JIT (the same plans, ~100 MB more).
+# The MPC's kernels are built ahead of time (control/mpc/dpaot.py) with C and C++ compilers
+# (numba.pycc also compiles numba's C++ runtime) and Python's headers; without them they run
+# on numba's JIT (the same plans, ~100 MB more memory a process).
 if ! "$python" - <<'PY'
 import pathlib, shutil, sys, sysconfig
 headers = pathlib.Path(sysconfig.get_paths()["include"]) / "Python.h"
-sys.exit(0 if (shutil.which("cc") or shutil.which("gcc")) and headers.exists() else 1)
+compilers = (shutil.which("cc") or shutil.which("gcc")) and (shutil.which("c++") or shutil.which("g++"))
+sys.exit(0 if compilers and headers.exists() else 1)
 PY
 then
   if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
-    apt-get install -y -q gcc python3-dev || { apt-get update -q && apt-get install -y -q gcc python3-dev; }
+    packages="gcc g++ python3-dev"
+    apt-get install -y -q $packages || { apt-get update -q && apt-get install -y -q $packages; }
   else
-    echo "no C compiler or Python headers: install gcc and python3-dev to build the MPC's kernels" >&2
+    echo "no C/C++ compiler or Python headers: install gcc, g++ and python3-dev to build the MPC's kernels" >&2
   fi
 fi
 "$python" -m resilient_hems.cli kernels

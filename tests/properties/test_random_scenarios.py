@@ -75,7 +75,9 @@ def test_random_scenario_runs_and_keeps_the_invariants(data, weather_seed, kind)
     b = data["battery"]
     lo = 0.2 * b["capacity_wh"]
     b["min_energy_wh"] = lo
-    b["initial_energy_wh"] = lo + b["initial_energy_wh"] * (b["capacity_wh"] - lo)
+    # min(): lo + 1.0 * (cap - lo) can round to one ulp above cap
+    b["initial_energy_wh"] = min(lo + b["initial_energy_wh"] * (b["capacity_wh"] - lo),
+                                 b["capacity_wh"])
     data["simulation"]["days"] = STEPS / 144
     cfg = ScenarioConfig().updated(**data)
     weather = _weather(weather_seed, STEPS + cfg.controller.horizon_steps)

@@ -59,7 +59,9 @@ def test_killed_run_resumes_to_identical_results(tmp_path):
     while _processes_naming(resumed) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _processes_naming(resumed)
-    assert not (resumed / "summary.json").exists() or proc.returncode == 0
+    if (resumed / "summary.json").exists():  # killed after its results were complete
+        assert (resumed / "table.md").exists() and list(resumed.glob("fig*.png"))
+        assert _results(resumed) == _results(straight)
     # no half-written file under a final name: every CSV present parses to the full length
     for csv in resumed.glob("timeseries_*.csv"):
         assert len(csv.read_text().splitlines()) == 72 + 1

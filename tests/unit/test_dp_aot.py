@@ -6,6 +6,7 @@ with a warning that says why."""
 from __future__ import annotations
 
 import contextlib
+import shutil
 import subprocess
 import sys
 import threading
@@ -124,7 +125,8 @@ def test_a_call_of_a_type_not_built_goes_to_the_jit_with_the_same_result() -> No
 
 def _counted_during(call) -> int:
     """How often the main thread counted while ``call`` ran in another thread: 0 when the
-    call holds the GIL throughout."""
+    call holds the GIL throughout (the switch interval is raised to 0.5 s, so that a call
+    of a few ms that holds the GIL is never preempted for the counting thread)."""
     count, marks, done = [0], [], threading.Event()
 
     def work() -> None:
@@ -133,11 +135,16 @@ def _counted_during(call) -> int:
         marks.append(count[0])
         done.set()
 
-    thread = threading.Thread(target=work)
-    thread.start()
-    while not done.is_set():
-        count[0] += 1
-    thread.join()
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.5)
+    try:
+        thread = threading.Thread(target=work)
+        thread.start()
+        while not done.is_set():
+            count[0] += 1
+        thread.join()
+    finally:
+        sys.setswitchinterval(interval)
     return marks[1] - marks[0]
 
 
@@ -205,16 +212,50 @@ def test_an_unknown_kernel_choice_is_refused(monkeypatch) -> None:
         dpaot.kernels()
 
 
-def test_a_failed_build_leaves_nothing_in_the_cache(tmp_path, monkeypatch) -> None:
+def test_a_failed_build_leaves_its_reason_and_is_not_retried(tmp_path, monkeypatch) -> None:
+    """No half-written module; a note with the reason, which the next process reads
+    instead of building again (every Dask worker of a study would)."""
+    runs = []
+
     def failing(*args, **kwargs):
-        Path(args[0][-1], "half_written.o").write_text("x")
+        runs.append(args)
+        Path(args[0][-2], "half_written.o").write_text("x")
         return subprocess.CompletedProcess(args, 1, "", "Traceback\n...\nerror: no cc\n")
 
     monkeypatch.setattr(dpaot.subprocess, "run", failing)
     with pytest.raises(dpaot.KernelBuildError, match=r"the build failed \(error: no cc\)"):
         dpaot.ensure_built(tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        f"{dpaot.module_name(dpaot.digest())}.lock"]
+    name = dpaot.module_name(dpaot.digest())
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{name}.failed", f"{name}.lock"]
+    with pytest.raises(dpaot.KernelBuildError, match=r"the build failed \(error: no cc\) "
+                       r"\(an earlier build; delete .*\.failed to try again\)"):
+        dpaot.ensure_built(tmp_path)
+    assert len(runs) == 1
+    assert runs[0][0][-1] == dpaot.digest()  # the child checks the sources it builds
+
+
+def test_a_cached_module_that_does_not_load_is_built_again(tmp_path) -> None:
+    """A truncated .so (a disk that filled up, say) is caught by its checksum before it is
+    loaded (loading it would kill the process with SIGBUS) and replaced by a new build,
+    rather than leaving the process on the JIT for good; the build is faked by a copy of
+    the good one."""
+    good, _ = dpaot.ensure_built()
+    shutil.copytree(good, tmp_path / good.name)
+    broken = next((tmp_path / good.name).glob("*.so"))
+    broken.write_bytes(broken.read_bytes()[:1000])
+    code = ("import shutil\n"
+            "from pathlib import Path\n"
+            "from resilient_hems.control.mpc import dpaot\n"
+            "def fake(out, key):\n"
+            f"    shutil.copytree({str(good)!r}, out, dirs_exist_ok=True)\n"
+            "dpaot._build_in_subprocess = fake\n"
+            "k = dpaot.kernels()\n"
+            "print(k.kind, '|', k.detail)\n")
+    out = _run_with_env(code, HEMS_KERNEL_CACHE=str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ("aot | built ahead of time now (the cached module did not "
+                                  "load)"), out.stderr
+    assert next((tmp_path / good.name).glob("*.so")).stat().st_size > 1000
 
 
 def test_the_digest_follows_the_source_and_the_cpu(tmp_path) -> None:
@@ -240,11 +281,13 @@ def test_type_keys_tell_apart_what_numba_tells_apart(value, key) -> None:
     ro = np.zeros(2)
     ro.flags.writeable = False
     assert dpaot.type_key(ro) == "float64[1Cr]"
+    assert dpaot.type_key(np.zeros(2, dtype=">f8")) == "float64[1CS]"  # never built
 
 
-def test_the_manifest_keys_are_the_type_keys_of_the_arguments_built_for() -> None:
-    """Every built signature's key is what type_key gives for the arrays the passes use,
-    so the passes never miss (checked on the warm-up's own argument types)."""
+def test_numba_types_and_values_get_the_same_keys() -> None:
+    """The build files each signature under ``_numba_key`` of numba's types, a call looks
+    it up under ``type_key`` of its values: the two agree on the types the passes use
+    (that the passes never miss is checked by ``jit_calls`` above)."""
     from numba import typeof
 
     values = [np.zeros(3), np.zeros((2, 2), dtype=np.float32), np.zeros(3, dtype=np.int64),

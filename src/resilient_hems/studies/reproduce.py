@@ -162,12 +162,13 @@ def reproduce(
             say(f"{v}: {done[v][1]}")
     runs = {v: done[v][0] for v in variants}
     summary: dict[str, Any] = {**runs, "paper": PAPER_TABLE}
-    write_json(out / "summary.json", summary)
     from resilient_hems.report.figures import reproduction_figures
 
     reproduction_figures(out, cfg, exo, list(variants))
     write_atomic(out / "table.md",
                  markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(cfg) else None)))
+    # last of the results: a folder with a summary has its table and figures too
+    write_json(out / "summary.json", summary)
     record_files(out)
     return summary
 

@@ -18,26 +18,34 @@ How:
   modules whose calls fix the argument types (``dp``, ``refine``, ``dpgrid``), this file,
   the versions of Python, numpy and numba, and the machine and its CPU. An edit or an upgrade
   therefore builds a new module; old ones are left (about 1 MB each).
-* If it is missing it is built (:func:`build`, about 12 s) in a subprocess, under a file
-  lock so that workers starting together build it once, into a temporary directory renamed
-  into place when complete, so a build that dies leaves nothing half-written. The build
+* If it is missing it is built (:func:`build`, about 25 s, 12 s of it numba's JIT compile
+  when numba's cache is cold) in a subprocess, under a file lock so that workers starting
+  together build it once, into a temporary directory renamed into place when complete:
+  a build that dies leaves at most a ``.dpaot_*`` temporary folder, never a module under
+  its final name (its files are flushed to disk before the rename, and the module's
+  checksum, in the manifest, is checked before it is loaded: a damaged module is built
+  again). A build that fails leaves a ``.failed`` note with its reason, so the
+  processes after it do not each try again (delete it to retry). The build
   compiles each entry point with numba's JIT for the argument types ``dp.warm_up_kernels``
   passes (float32 and float64 values), exports every such signature under its own symbol,
-  and writes a manifest of which symbol takes which argument types. It needs a C compiler
-  and Python's headers (``scripts/install.sh`` installs them on Debian and builds the
-  module).
+  and writes a manifest of which symbol takes which argument types. It needs C and C++
+  compilers (pycc also compiles numba's C++ runtime) and Python's headers
+  (``scripts/install.sh`` installs them on Debian and builds the module).
 * A call is dispatched on its arguments' types as numba's ``typeof`` sees them (dtype,
   dimensions, layout, writability); a combination not built (a non-contiguous array, say)
   is run by the JIT kernel, which computes the same numbers.
-* The exported wrappers release the GIL, as the JIT entry points do (``nogil``), so the
-  closed loop's deadline watcher runs while a pass does. ``pycc`` offers no option for it;
-  the build sets numba's ``release_gil`` flag on the functions it exports.
+* The exported wrappers release the GIL, as the JIT's passes do (``nogil``; here every
+  entry point, ``reachable_rows`` too), so the closed loop's deadline watcher runs while a
+  pass does. ``pycc`` offers no option for it: the build sets numba's ``release_gil`` flag
+  on the functions it exports, and fails if pycc stops reading the flags it patches.
 * Code is tuned for this machine's CPU, as the JIT's is: pycc's default, the
   architecture's generic CPU, made a solve 20-25 % slower than the JIT here (median 5.05
-  against 3.9-4.2 ms on the Irma week; host-tuned 4.2 ms: BENCHMARKS.md, "Memory"). The
+  against 3.9-4.2 ms on the Irma week; host-tuned 4.2 ms: BENCHMARKS.md, "Latest run"). The
   digest therefore includes the CPU's identity (model and feature flags from
   ``/proc/cpuinfo``, elsewhere the processor and host names), so machines that share a
-  home directory each build their own.
+  home directory each build their own. The code may use the features the CPU reports,
+  as the JIT's does (pycc's own choice, every feature the model's name implies, could
+  fault on a virtual machine that hides some).
 * If the module cannot be built or loaded, the JIT kernels are used (the same results,
   about 100 MB more memory) and a warning says why, once per process (a process keeps the
   kernels it first had: ``dpcore.compiled``); ``HEMS_KERNELS=jit`` chooses them outright,
@@ -130,10 +138,12 @@ def digest(sources: tuple[Path, ...] = _SOURCES, cpu: str | None = None) -> str:
 
 def type_key(value: Any) -> str:
     """An argument's type as numba's ``typeof`` tells it apart, as a string: arrays by
-    dtype, dimensions, layout, writability and alignment; scalars by their numpy type."""
+    dtype, dimensions, layout, writability and alignment (a byte-swapped array gets a key
+    of its own, which nothing is built for); scalars by their numpy type."""
     if isinstance(value, np.ndarray):
         layout = "C" if value.flags.c_contiguous else "F" if value.flags.f_contiguous else "A"
-        flags = ("" if value.flags.writeable else "r") + ("" if value.flags.aligned else "u")
+        flags = (("" if value.flags.writeable else "r") + ("" if value.flags.aligned else "u")
+                 + ("" if value.dtype.isnative else "S"))
         return f"{value.dtype.name}[{value.ndim}{layout}{flags}]"
     if isinstance(value, bool | np.bool_):
         return "bool"
@@ -223,10 +233,17 @@ def module_name(key: str) -> str:
     return f"dpaot_{key}"
 
 
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def _load(folder: Path) -> tuple[ModuleType, dict[str, Any]]:
     manifest = json.loads((folder / "manifest.json").read_text())
     name = manifest["module"]
     path = folder / manifest["file"]
+    # checked before loading: a damaged shared library can kill the process (SIGBUS)
+    if _sha256(path) != manifest["sha256"]:
+        raise KernelBuildError(f"{path} does not match its checksum")
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
     spec = importlib.util.spec_from_file_location(name, path, loader=loader)
     if spec is None:
@@ -266,47 +283,75 @@ def _locked(path: Path) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def ensure_built(root: Path | None = None) -> tuple[Path, float | None]:
-    """The folder of the module for this source and machine, built if missing; with the
-    build's seconds (None when it was there)."""
+def ensure_built(root: Path | None = None, rebuild: bool = False
+                 ) -> tuple[Path, float | None]:
+    """The folder of the module for this source and machine, built if missing (or, with
+    ``rebuild``, built anew); with the build's seconds (None when it was there). A failed
+    build leaves a ``.failed`` note with its reason beside the lock, so that the processes
+    that come after it (every Dask worker of a study) do not each retry it."""
     root = cache_dir() if root is None else root
     key = digest()
-    folder = root / module_name(key)
-    if (folder / "manifest.json").exists():
+    name = module_name(key)
+    folder, failed = root / name, root / f"{name}.failed"
+    if not rebuild and (folder / "manifest.json").exists():
         return folder, None
+    if failed.exists():
+        raise KernelBuildError(f"{failed.read_text().strip()} (an earlier build; delete "
+                               f"{failed} to try again)")
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise KernelBuildError(f"cannot create the kernel cache {root}: {err}") from err
-    with _locked(root / f"{module_name(key)}.lock"):
-        if (folder / "manifest.json").exists():  # built by another process meanwhile
+    with _locked(root / f"{name}.lock"):
+        if failed.exists():  # failed in another process meanwhile
+            raise KernelBuildError(f"{failed.read_text().strip()} (an earlier build; delete "
+                                   f"{failed} to try again)")
+        if not rebuild and (folder / "manifest.json").exists():  # built meanwhile
             return folder, None
         t0 = time.perf_counter()
-        tmp = Path(tempfile.mkdtemp(prefix=f".{module_name(key)}-", dir=root))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=root))
         try:
-            env = {**os.environ, KERNELS_ENV: "jit"}
-            try:
-                proc = subprocess.run(
-                    [sys.executable, "-m", "resilient_hems.control.mpc.dpaot", str(tmp)],
-                    env=env, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
-            except subprocess.TimeoutExpired as err:
-                raise KernelBuildError(
-                    f"the build took more than {BUILD_TIMEOUT_S:g} s") from err
-            if proc.returncode != 0:
-                lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
-                raise KernelBuildError(
-                    f"the build failed ({lines[-1] if lines else f'exit {proc.returncode}'})")
-            if folder.exists():  # a folder without a manifest is not a build of ours
+            _build_in_subprocess(tmp, key)
+            for part in tmp.iterdir():  # on disk before the name says it is complete
+                with open(part, "rb") as handle:
+                    os.fsync(handle.fileno())
+            tmp.chmod(0o755)  # mkdtemp's 0700 would hide a shared cache from other users
+            if folder.exists():  # a broken build, or a folder without a manifest
                 shutil.rmtree(folder)
             os.replace(tmp, folder)
+        except KernelBuildError as err:
+            with contextlib.suppress(OSError):
+                failed.write_text(f"{err}\n")
+            raise
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         return folder, time.perf_counter() - t0
 
 
+def _build_in_subprocess(out: Path, key: str) -> None:
+    """``python -m resilient_hems.control.mpc.dpaot OUT KEY``: the JIT and pycc run in a
+    child, so this process never imports numba. The child checks that the sources it
+    imports have ``key`` (so a module is never filed under another source's digest), and
+    runs without the NUMBA_* settings that change code generation but not the digest."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith("NUMBA_") or k == "NUMBA_CACHE_DIR"}
+    env[KERNELS_ENV] = "jit"
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "resilient_hems.control.mpc.dpaot", str(out), key],
+            env=env, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
+    except subprocess.TimeoutExpired as err:
+        raise KernelBuildError(f"the build took more than {BUILD_TIMEOUT_S:g} s") from err
+    if proc.returncode != 0:
+        lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+        raise KernelBuildError(
+            f"the build failed ({lines[-1] if lines else f'exit {proc.returncode}'})")
+
+
 def kernels() -> Kernels:
-    """The kernels for this process: the built module (built now if missing) unless
-    ``HEMS_KERNELS=jit``, or the JIT's with a warning if it cannot be had."""
+    """The kernels for this process: the built module (built now if missing, and built
+    once more if the cached one does not load) unless ``HEMS_KERNELS=jit``, or the JIT's
+    with a warning if it cannot be had."""
     choice = os.environ.get(KERNELS_ENV, "").strip().lower()
     if choice == "jit":
         return _jit_kernels(f"numba's JIT, chosen by {KERNELS_ENV}=jit")
@@ -314,37 +359,55 @@ def kernels() -> Kernels:
         raise KernelBuildError(f"{KERNELS_ENV} must be 'aot' or 'jit', got {choice!r}")
     try:
         folder, build_s = ensure_built()
-        detail = ("built ahead of time now" if build_s is not None
-                  else "built ahead of time, loaded from the kernel cache")
-        return _aot_kernels(folder, detail, build_s)
-    except (KernelBuildError, OSError, ImportError, KeyError, ValueError) as err:
+        try:
+            return _aot_kernels(folder, "built ahead of time now" if build_s is not None
+                                else "built ahead of time, loaded from the kernel cache",
+                                build_s)
+        except Exception:
+            if build_s is not None:
+                raise
+            folder, build_s = ensure_built(rebuild=True)
+            return _aot_kernels(folder, "built ahead of time now (the cached module did "
+                                "not load)", build_s)
+    except Exception as err:
+        reason = str(err) if isinstance(err, KernelBuildError) else \
+            f"{type(err).__name__}: {err}"
         if choice == "aot":
             raise KernelBuildError(f"the DP kernels could not be built ahead of time: "
-                                   f"{err}") from err
-        reason = f"{type(err).__name__}: {err}" if not isinstance(err, KernelBuildError) \
-            else str(err)
+                                   f"{reason}") from err
         warnings.warn(f"the DP kernels could not be built ahead of time ({reason}); using "
                       "numba's JIT kernels: the same results, about 100 MB more memory",
                       RuntimeWarning, stacklevel=2)
         return _jit_kernels(f"numba's JIT: the ahead-of-time build failed ({reason})")
 
 
-def build(out: Path) -> dict[str, Any]:
+def build(out: Path, key: str | None = None) -> dict[str, Any]:
     """Build the module into ``out`` (run in a subprocess by :func:`ensure_built`; the
-    JIT's compile needs this process's numba) and write its manifest."""
+    JIT's compile needs this process's numba) and write its manifest; refuse if the
+    sources are not those of ``key``."""
     t0 = time.perf_counter()
+    if key is not None and digest() != key:
+        raise KernelBuildError("the kernels' sources changed while the build waited")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # pycc's pending deprecation
         import numba.pycc.compiler as pycc_compiler
         from numba.pycc import CC
+    from numba.core import codegen
     from numba.core.compiler import Flags
+
+    used: list[bool] = []
 
     class NoGilFlags(Flags):  # the exported wrappers release the GIL (see the docstring)
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
             self.release_gil = True
+            used.append(True)
 
     pycc_compiler.Flags = NoGilFlags  # type: ignore[misc]
+    # pycc takes a CPU's features from its name; the JIT, and this build, from the CPU
+    # itself (a virtual machine may hide features its model has)
+    codegen.AOTCPUCodegen._customize_tm_features = (  # type: ignore[method-assign]
+        lambda self: codegen.get_host_cpu_features())
 
     from resilient_hems.config import ScenarioConfig
     from resilient_hems.control.mpc.dp import warm_up_kernels
@@ -367,7 +430,11 @@ def build(out: Path) -> dict[str, Any]:
             cc.export(symbol, fn.overloads[args].signature)(fn.py_func)
             entries[name].append({"symbol": symbol, "args": [_numba_key(a) for a in args]})
     cc.compile()
+    if not used:
+        raise KernelBuildError("numba.pycc no longer reads numba's compiler flags where "
+                               "this build sets release_gil: the module would hold the GIL")
     manifest = {"module": module_name(key), "file": cc.output_file, "digest": key,
+                "sha256": _sha256(out / cc.output_file),
                 "entries": entries, "numba": _version("numba"),
                 "python": sys.version.split()[0], "build_s": time.perf_counter() - t0}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
@@ -375,4 +442,4 @@ def build(out: Path) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    build(Path(sys.argv[1]))
+    build(Path(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else None)
