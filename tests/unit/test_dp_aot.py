@@ -6,6 +6,7 @@ with a warning that says why."""
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_dp import _problems
+from test_dp_kernels import _assert_same
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc import dpaot, dpcore
@@ -26,7 +28,6 @@ from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
 
 MODEL = controller_model(ScenarioConfig())
-PLAN_FIELDS = ("u_fr", "u_s", "gamma", "t_fr_c", "e_bat_wh")
 
 
 @contextlib.contextmanager
@@ -42,12 +43,6 @@ def kernels(kind: str) -> Iterator[dpaot.Kernels]:
         dpcore._KERNELS = saved
 
 
-def _same(a, b) -> None:
-    for name in PLAN_FIELDS:
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert (a.objective, a.status, a.info) == (b.objective, b.status, b.info)
-
-
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_problems(), st.sampled_from(["float32", "float64"]))
 def test_built_kernels_plan_what_the_jit_plans(problem, dtype) -> None:
@@ -58,7 +53,7 @@ def test_built_kernels_plan_what_the_jit_plans(problem, dtype) -> None:
         a = solve_dp(model, inputs, grid)
     with kernels("jit"):
         b = solve_dp(model, inputs, grid)
-    _same(a, b)
+    _assert_same(a, b)
     assert all(e["jit_calls"] == 0 for e in aot.report()["entry_points"].values())
 
 
@@ -77,7 +72,7 @@ def test_a_warm_day_of_the_irma_week_is_the_same_with_either_kernels() -> None:
             return plans
 
     for a, b in zip(day("aot"), day("jit"), strict=True):
-        _same(a, b)
+        _assert_same(a, b)
 
 
 def test_an_mpc_process_never_imports_numba() -> None:
@@ -169,8 +164,6 @@ def test_a_built_kernel_releases_the_gil_while_it_runs() -> None:
 
 
 def _run_with_env(code: str, **env: str) -> subprocess.CompletedProcess[str]:
-    import os
-
     return subprocess.run([sys.executable, "-W", "always", "-c", code],
                           env={**os.environ, **env}, capture_output=True, text=True)
 

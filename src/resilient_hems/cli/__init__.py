@@ -228,9 +228,10 @@ def kernels() -> None:
     from resilient_hems.control.mpc.dpcore import compiled
 
     with user_errors():
-        if not err_console.is_terminal:
-            err_console.print("kernels: loading, or building (about 25 s the first time)")
-        with err_console.status("kernels: loading, or building (about 25 s the first time)"):
+        doing = "kernels: loading, or building (about 25 s the first time)"
+        if not err_console.is_terminal:  # where rich draws no spinner
+            err_console.print(doing)
+        with err_console.status(doing):
             report = compiled().report()
     where = report["path"] or "numba's cache (NUMBA_CACHE_DIR, or beside dpkernels.py)"
     built = f" in {report['build_s']:.1f} s" if report["build_s"] else ""

@@ -69,7 +69,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any, Literal
@@ -193,7 +193,6 @@ class Kernels:
     detail: str
     path: str | None = None
     build_s: float | None = None
-    symbols: dict[str, int] = field(default_factory=dict)
 
     def __getattr__(self, name: str) -> Callable[..., Any]:
         try:
@@ -211,9 +210,8 @@ class Kernels:
             out["entry_points"] = _jit().compile_report()
         else:
             out["entry_points"] = {
-                name: {"signatures": self.symbols[name],
-                       "jit_calls": self.calls[name].misses}  # type: ignore[attr-defined]
-                for name in ENTRY_POINTS}
+                name: {"signatures": len(call.table), "jit_calls": call.misses}
+                for name, call in self.calls.items() if isinstance(call, _Dispatch)}
         return out
 
 
@@ -225,8 +223,7 @@ def _jit() -> ModuleType:
 
 def _jit_kernels(detail: str) -> Kernels:
     mod = _jit()
-    return Kernels("jit", {name: getattr(mod, name) for name in ENTRY_POINTS}, detail,
-                   path=None)
+    return Kernels("jit", {name: getattr(mod, name) for name in ENTRY_POINTS}, detail)
 
 
 def module_name(key: str) -> str:
@@ -255,15 +252,12 @@ def _load(folder: Path) -> tuple[ModuleType, dict[str, Any]]:
 
 def _aot_kernels(folder: Path, detail: str, build_s: float | None) -> Kernels:
     mod, manifest = _load(folder)
-    calls: dict[str, Callable[..., Any]] = {}
-    symbols: dict[str, int] = {}
-    for name in ENTRY_POINTS:
-        exports = manifest["entries"].get(name, [])
-        calls[name] = _Dispatch(name, {tuple(e["args"]): getattr(mod, e["symbol"])
-                                       for e in exports})
-        symbols[name] = len(exports)
+    calls: dict[str, Callable[..., Any]] = {
+        name: _Dispatch(name, {tuple(e["args"]): getattr(mod, e["symbol"])
+                               for e in manifest["entries"].get(name, [])})
+        for name in ENTRY_POINTS}
     return Kernels("aot", calls, detail, path=str(folder / manifest["file"]),
-                   build_s=build_s, symbols=symbols)
+                   build_s=build_s)
 
 
 @contextlib.contextmanager
@@ -295,15 +289,12 @@ def ensure_built(root: Path | None = None, rebuild: bool = False
     folder, failed = root / name, root / f"{name}.failed"
     if not rebuild and (folder / "manifest.json").exists():
         return folder, None
-    if failed.exists():
-        raise KernelBuildError(f"{failed.read_text().strip()} (an earlier build; delete "
-                               f"{failed} to try again)")
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise KernelBuildError(f"cannot create the kernel cache {root}: {err}") from err
     with _locked(root / f"{name}.lock"):
-        if failed.exists():  # failed in another process meanwhile
+        if failed.exists():  # here or in another process, perhaps while this one waited
             raise KernelBuildError(f"{failed.read_text().strip()} (an earlier build; delete "
                                    f"{failed} to try again)")
         if not rebuild and (folder / "manifest.json").exists():  # built meanwhile
