@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -287,3 +288,43 @@ def test_numba_types_and_values_get_the_same_keys() -> None:
               np.zeros(2, dtype=np.bool_), 1.0, 2, True]
     for v in values:
         assert dpaot._numba_key(typeof(v)) == dpaot.type_key(v)
+
+
+def test_a_build_left_by_a_killed_process_is_cleared_by_the_next(tmp_path, monkeypatch) -> None:
+    name = dpaot.module_name(dpaot.digest())
+    (tmp_path / f".{name}-left").mkdir()
+    (tmp_path / f".{name}-left" / "half.o").write_text("x")
+
+    def fake(out: Path, key: str) -> None:
+        (out / "manifest.json").write_text("{}")
+
+    monkeypatch.setattr(dpaot, "_build_in_subprocess", fake)
+    folder, build_s = dpaot.ensure_built(tmp_path)
+    assert build_s is not None and (folder / "manifest.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name, f"{name}.lock"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux's")
+def test_the_build_process_dies_with_the_process_that_started_it(tmp_path) -> None:
+    """What the build subprocess does first: a parent killed with SIGKILL takes it along
+    (else it would run on for its 25 s, writing into the cache)."""
+    pid_file = tmp_path / "child.pid"
+    child = ("import os, time\n"
+             "from resilient_hems.control.mpc.dpaot import _die_with_parent\n"
+             "_die_with_parent()\n"
+             f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+             "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c",
+                               f"import subprocess, sys; subprocess.run([sys.executable, "
+                               f"'-c', {child!r}])"])
+    deadline = time.monotonic() + 30
+    while not pid_file.exists() or not pid_file.read_text():
+        assert time.monotonic() < deadline and parent.poll() is None
+        time.sleep(0.05)
+    grandchild = int(pid_file.read_text())
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 5
+    while Path(f"/proc/{grandchild}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not Path(f"/proc/{grandchild}").exists()

@@ -21,11 +21,12 @@ How:
 * If it is missing it is built (:func:`build`, about 25 s, 12 s of it numba's JIT compile
   when numba's cache is cold) in a subprocess, under a file lock so that workers starting
   together build it once, into a temporary directory renamed into place when complete:
-  a build that dies leaves at most a ``.dpaot_*`` temporary folder, never a module under
-  its final name (its files are flushed to disk before the rename, and the module's
-  checksum, in the manifest, is checked before it is loaded: a damaged module is built
-  again). A build that fails leaves a ``.failed`` note with its reason, so the
-  processes after it do not each try again (delete it to retry). The build
+  a build that dies leaves at most a ``.dpaot_*`` temporary folder (removed by the next
+  build of that module), never a module under its final name (its files are flushed to
+  disk before the rename, and the module's checksum, in the manifest, is checked before
+  it is loaded: a damaged module is built again); on Linux the build subprocess dies
+  with the process that started it. A build that fails leaves a ``.failed`` note with its
+  reason, so the processes after it do not each try again (delete it to retry). The build
   compiles each entry point with numba's JIT for the argument types ``dp.warm_up_kernels``
   passes (float32 and float64 values), exports every such signature under its own symbol,
   and writes a manifest of which symbol takes which argument types. It needs C and C++
@@ -299,6 +300,8 @@ def ensure_built(root: Path | None = None, rebuild: bool = False
                                    f"{failed} to try again)")
         if not rebuild and (folder / "manifest.json").exists():  # built meanwhile
             return folder, None
+        for stale in root.glob(f".{name}-*"):  # of a build whose parent was killed
+            shutil.rmtree(stale, ignore_errors=True)
         t0 = time.perf_counter()
         tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=root))
         try:
@@ -432,5 +435,20 @@ def build(out: Path, key: str | None = None) -> dict[str, Any]:
     return manifest
 
 
+def _die_with_parent() -> None:
+    """Linux: the build ends when the process that started it is killed (``kill -9``
+    included), instead of running on and writing into the cache."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() == 1:  # the parent died before the line above
+        sys.exit("the process that started the build is gone")
+
+
 if __name__ == "__main__":
+    _die_with_parent()
     build(Path(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else None)
