@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 from sampled import sampled_horizons
 
-from resilient_hems.control.mpc.dp import DPGrid, solve_dp
-from resilient_hems.control.mpc.refine import RefineGrid
+from resilient_hems.control.mpc.dp import DPGrid, RefineGrid, solve_dp
 
 GRIDS = {
     "full range 0.1C x 20Wh (shipped before the tube)": DPGrid(e_step_wh=20.0, guide=None,

@@ -1,7 +1,7 @@
 """Where an MPC process's memory goes: peak RSS (``ru_maxrss``) after each import and
 step of a 1-day closed loop, in a fresh interpreter per kernel choice.
 
-    python benchmarks/memory_breakdown.py            # the compiled DP (default)
+    python benchmarks/memory_breakdown.py            # the compiled DP (its C kernels)
     HEMS_KERNELS=jit python benchmarks/memory_breakdown.py   # its kernels on numba's JIT
     python benchmarks/memory_breakdown.py numpy      # the numpy DP (solver dp_numpy)
 
@@ -35,20 +35,20 @@ def main() -> None:
         importlib.import_module(module)
         step(f"import {module}")
     from resilient_hems.config import ScenarioConfig
-    from resilient_hems.control.factory import make_controller
+    from resilient_hems.control.factory import make_controller, resolve
     from resilient_hems.exogenous import build_exogenous
     from resilient_hems.sim.loop import run_closed_loop
 
     cfg = ScenarioConfig().updated(simulation={"days": 1.0})
     exo = build_exogenous(cfg)
     step("build the inputs (weather read, PV, house)")
-    controller = make_controller(cfg, kind)
+    controller = make_controller(resolve(cfg, kind))
     step(f"build the {kind} controller" + (" (kernels loaded)" if kind == "mpc" else ""))
     run_closed_loop(cfg, controller, exo)
     step("run the 1-day closed loop")
     kernels = ""
     if kind == "mpc":
-        from resilient_hems.control.mpc.dpcore import compiled
+        from resilient_hems.control.mpc.dp.passes import compiled
 
         kernels = f"kernels: {compiled().kind}; "
     print(f"{kernels}numba loaded: {'numba' in sys.modules}; peak {peak_mb():.1f} MB")

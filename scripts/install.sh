@@ -30,25 +30,29 @@ then
   fi
   python=.venv/bin/python
 fi
-"$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
-# The MPC's kernels are built ahead of time (control/mpc/dpaot.py) with C and C++ compilers
-# (numba.pycc also compiles numba's C++ runtime) and Python's headers; without them they run
-# on numba's JIT (the same plans, ~100 MB more memory a process).
+# The MPC's kernels are a C extension of the package (setup.py), built by the pip install
+# below if there is a C compiler and Python's headers; without them the install still
+# succeeds and the kernels run on numba's JIT (the same plans, ~100 MB more memory a process).
 if ! "$python" - <<'PY'
 import pathlib, shutil, sys, sysconfig
 headers = pathlib.Path(sysconfig.get_paths()["include"]) / "Python.h"
-compilers = (shutil.which("cc") or shutil.which("gcc")) and (shutil.which("c++") or shutil.which("g++"))
-sys.exit(0 if compilers and headers.exists() else 1)
+sys.exit(0 if (shutil.which("cc") or shutil.which("gcc")) and headers.exists() else 1)
 PY
 then
   if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
-    packages="gcc g++ python3-dev"
+    packages="gcc python3-dev"
     apt-get install -y -q $packages || { apt-get update -q && apt-get install -y -q $packages; }
   else
-    echo "no C/C++ compiler or Python headers: install gcc, g++ and python3-dev to build the MPC's kernels" >&2
+    echo "no C compiler or Python headers: install gcc and python3-dev to build the MPC's C kernels" >&2
   fi
 fi
-"$python" -m resilient_hems.cli kernels
+"$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
+# hems kernels with the C kernels required: it fails, saying why, if they were not built
+if HEMS_KERNELS=aot "$python" -m resilient_hems.cli kernels; then
+  echo "the MPC's C kernels were built" >&2
+else
+  echo "WARNING: the MPC's C kernels were not built (why: above): the MPC runs on numba's JIT, the same plans with about 100 MB more memory a process; install a C compiler and Python's headers, then run: $python -m pip install -e ." >&2
+fi
 if [ "$python" = .venv/bin/python ]; then
   echo "installed into .venv: run 'source .venv/bin/activate' to use the hems command" >&2
 fi

@@ -1,6 +1,7 @@
 """The import graph: data flow one way (weather -> models -> exogenous -> forecasts ->
 control -> sim -> metrics -> reports -> studies -> interfaces), no package importing one
-above it, and no import cycle between modules."""
+above it, and no import cycle between modules, counting imports inside functions (a lazy
+import closes a cycle as surely as one at the top); inside the DP's package, one way too."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "resilient_hems"
 
 LAYERS = [
-    {"config", "config_fields", "messages", "food_safety"},
+    {"config", "config_fields", "messages", "food_safety", "userfiles", "native"},
     {"models", "weather", "fault_streams", "systems"},
     {"exogenous"},
     {"forecast"},
@@ -33,13 +34,10 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path, top_level_only: bool) -> set[str]:
-    """Modules of the package imported by ``path`` (with ``top_level_only``: at import time,
-    not inside functions)."""
-    tree = ast.parse(path.read_text())
-    nodes = tree.body if top_level_only else list(ast.walk(tree))
+def _imports(path: Path) -> set[str]:
+    """Modules of the package imported by ``path``, anywhere in it (inside functions too)."""
     found = set()
-    for node in nodes:
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -66,33 +64,68 @@ def test_every_unit_has_a_layer():
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_import_goes_up(module):
     here = RANK.get(_unit(module), 0)
-    upward = [m for m in _imports(MODULES[module], top_level_only=False)
-              if RANK.get(_unit(m), 0) > here]
+    upward = [m for m in _imports(MODULES[module]) if RANK.get(_unit(m), 0) > here]
     assert not upward, f"{module} (layer {here}) imports from above: {upward}"
 
 
-def test_no_import_cycle():
-    graph = {m: {i for i in _imports(p, top_level_only=True) if i in MODULES}
-             for m, p in MODULES.items()}
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """An import cycle of ``graph`` (module -> the modules it imports), or None."""
     state: dict[str, int] = {}  # 1: on the current path, 2: done
 
-    def visit(m: str, path: list[str]) -> None:
+    def visit(m: str, path: list[str]) -> list[str] | None:
         state[m] = 1
         for n in sorted(graph[m]):
             if state.get(n) == 1:
-                cycle = [*path[path.index(n):], n] if n in path else [m, n]
-                pytest.fail("import cycle: " + " -> ".join(cycle))
-            if n not in state:
-                visit(n, [*path, n])
+                return [*path[path.index(n):], n]
+            if n not in state and (cycle := visit(n, [*path, n])):
+                return cycle
         state[m] = 2
+        return None
 
     for m in sorted(graph):
-        if m not in state:
-            visit(m, [m])
+        if m not in state and (cycle := visit(m, [m])):
+            return cycle
+    return None
+
+
+GRAPH = {m: {i for i in _imports(p) if i in MODULES} for m, p in MODULES.items()}
+
+
+def test_no_import_cycle():
+    cycle = _cycle(GRAPH)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+DP = "resilient_hems.control.mpc.dp"
+DP_ORDER = ["grid", "kernels", "passes", "solver"]
+"""The DP package's modules, bottom to top: each imports only those before it."""
+
+
+def test_the_dp_package_imports_one_way():
+    inside = {m for m in MODULES if m.startswith(f"{DP}.")}
+    assert inside == {f"{DP}.{name}" for name in DP_ORDER}
+    for i, name in enumerate(DP_ORDER):
+        allowed = {f"{DP}.{below}" for below in DP_ORDER[:i]}
+        assert GRAPH[f"{DP}.{name}"] & (inside | {DP}) <= allowed, name
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("from resilient_hems.sim.plant import Command\n")
-    assert _imports(bad, top_level_only=False) == {"resilient_hems.sim.plant"}
+    assert _imports(bad) == {"resilient_hems.sim.plant"}
     assert RANK["sim"] > RANK["control"]
+
+
+def test_the_checker_sees_a_cycle_closed_by_a_lazy_import(tmp_path):
+    """The DP's old circle: two modules at the top, the third back inside a function."""
+    code = {"a": "from resilient_hems.b import x\n",
+            "b": "import resilient_hems.c\n",
+            "c": "def f():\n    from resilient_hems.a import y\n    return y\n"}
+    graph = {}
+    for name, text in code.items():
+        (tmp_path / f"{name}.py").write_text(text)
+        graph[f"resilient_hems.{name}"] = _imports(tmp_path / f"{name}.py")
+    assert _cycle(graph) == ["resilient_hems.a", "resilient_hems.b", "resilient_hems.c",
+                             "resilient_hems.a"]
+    graph["resilient_hems.c"] = set()
+    assert _cycle(graph) is None

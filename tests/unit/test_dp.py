@@ -17,7 +17,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.mpc.dp import DEFAULT_GRID, DPGrid, WarmDP, refine_plan, solve_dp
+from resilient_hems.control.mpc.dp import (
+    DEFAULT_GRID,
+    DPGrid,
+    RefineGrid,
+    WarmDP,
+    refine_plan,
+    solve_dp,
+)
 from resilient_hems.control.mpc.problem import (
     PAPER,
     ControllerModel,
@@ -28,7 +35,6 @@ from resilient_hems.control.mpc.problem import (
     objective,
     simulate_model,
 )
-from resilient_hems.control.mpc.refine import RefineGrid
 
 BASE = controller_model(ScenarioConfig().updated(controller={"controller_model": "paper"}))
 LOSS_AWARE = controller_model(
@@ -426,7 +432,7 @@ def test_a_warm_solve_worse_than_the_carried_plan_is_repeated_cold(monkeypatch):
     """The carried plan (the previous plan one step on) is the check on a warm solve: a
     warm pass that returns a plan far worse than it (injected here: every compressor run
     dropped) must be replaced by a cold solve of the same horizon."""
-    from resilient_hems.control.mpc import dp as dp_module
+    from resilient_hems.control.mpc.dp import solver as dp_module
 
     model, inputs = _irma_night()
     warm = WarmDP(model)
@@ -463,7 +469,7 @@ def test_a_binding_tube_is_recentred_and_widened():
     assert plan.objective <= solve_dp(model, inputs).objective + 1e-9
 
 
-# --- refinement of the secondary schedule with the compressor schedule fixed (refine.py) ---
+# --- refinement of the secondary schedule with the compressor schedule fixed (solver) ---
 
 
 def _replayed(model: ControllerModel, inputs: HorizonInputs, u_fr: np.ndarray,
@@ -556,8 +562,8 @@ def test_interpolation_at_a_windows_last_node_is_that_nodes_value():
     """A successor that lands exactly on the last node (a charge clipped at e_hi) must read
     that node even when its neighbour is infeasible: a + 1 * (b - a) with a = 1e30 cancels
     to 0 in floating point."""
-    from resilient_hems.control.mpc.dpgrid import interp as interp_2d
-    from resilient_hems.control.mpc.refine import _interp as interp_1d
+    from resilient_hems.control.mpc.dp.grid import interp as interp_2d
+    from resilient_hems.control.mpc.dp.grid import interp_1d
 
     assert interp_1d(np.array([1e30, -5000.0]), 1.0) == -5000.0
     v = np.array([[1e30, -5.0], [1e30, -7.0]])

@@ -1,7 +1,7 @@
-"""The compiled kernels of the DP (``dpkernels``) against what they replace: the numpy
-passes (``dpnumpy``, ``refine``'s numpy path) bit for bit, the models' one-step functions
-exactly, a scalar loop for the vectorised action table; and the grid's bound on memory for
-a battery far larger than the paper's."""
+"""The compiled kernels of the DP (``dp.kernels``) against what they replace: the numpy
+passes (``dp.passes``: the 2-D DP's and the refinement's) bit for bit, the models' one-step
+functions exactly, a scalar loop for the vectorised action table; and the grid's bound on
+memory for a battery far larger than the paper's."""
 
 from __future__ import annotations
 
@@ -17,23 +17,23 @@ from hypothesis import strategies as st
 from test_dp import _problems
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.mpc import dpkernels as kern
-from resilient_hems.control.mpc.dp import DPGrid, WarmDP, refine_plan, solve_dp, warm_up_kernels
-from resilient_hems.control.mpc.dpcore import (
-    TOL_E,
-    TOL_G,
-    ActionTable,
-    model_params,
-    simulate_compiled,
+from resilient_hems.control.mpc.dp import (
+    DPGrid,
+    RefineGrid,
+    WarmDP,
+    refine_plan,
+    solve_dp,
+    warm_up_kernels,
 )
-from resilient_hems.control.mpc.dpgrid import action_table, stages
+from resilient_hems.control.mpc.dp import kernels as kern
+from resilient_hems.control.mpc.dp.grid import TOL_E, TOL_G, ActionTable, action_table, model_params
+from resilient_hems.control.mpc.dp.passes import simulate_compiled, stages
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
     controller_model,
     simulate_model,
 )
-from resilient_hems.control.mpc.refine import RefineGrid
 from resilient_hems.models.battery import bus_step_wh
 from resilient_hems.models.fridge import next_temperature_c
 
@@ -100,9 +100,10 @@ def test_the_numpy_passes_run_without_numba() -> None:
     code = (
         "import sys\n"
         "from resilient_hems.config import ScenarioConfig\n"
+        "from resilient_hems.control.factory import resolve\n"
         "from resilient_hems.studies.scenario import run_scenario\n"
         "cfg = ScenarioConfig().updated(simulation={'days': 0.25})\n"
-        "r = run_scenario(cfg, 'mpc_numpy')\n"
+        "r = run_scenario(resolve(cfg, 'mpc_numpy'))\n"
         "assert r.metrics['steps'] == 36, r.metrics['steps']\n"
         "print('numba' in sys.modules, 'llvmlite' in sys.modules)\n"
     )

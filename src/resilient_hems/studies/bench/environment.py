@@ -83,7 +83,7 @@ def environment() -> dict[str, Any]:
             "numpy": _version("numpy"),
             "scipy": _version("scipy"),
             "pandas": _version("pandas"),
-            "numba": _version("numba"),  # builds the kernels (dpaot), or runs them as a JIT
+            "numba": _version("numba"),  # runs the kernels where their C extension is not built
             "llvmlite": _version("llvmlite"),
         },
     }

@@ -173,11 +173,8 @@ def kernel_rows(result: dict[str, Any]) -> list[list[str]]:
         return []
     entries = k["entry_points"].values()
     if k.get("kind") == "aot":
-        built = k.get("build_s")
-        how = (f"built ahead of time in {built:.1f} s, then cached on disk" if built
-               else "built ahead of time, loaded from the kernel cache")
-        how += f" ({sum(e['signatures'] for e in entries)} signatures; " \
-               f"{sum(e['jit_calls'] for e in entries)} calls left to numba's JIT)"
+        how = (f"{k.get('detail')} ({sum(e['jit_calls'] for e in entries)} calls left to "
+               "numba's JIT)")
         return [["first call s", f"{k['first_call_s']:.2f}"], ["how", how],
                 ["module", str(k.get("path"))]]
     misses = sum(e["cache_misses"] for e in entries)

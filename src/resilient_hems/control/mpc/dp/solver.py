@@ -36,8 +36,8 @@ A solve takes two passes (``DPGrid.guide``):
    repeated around that plan with a tube twice as wide (three tube passes at most; a
    warm-started solve, below, first retries with a guide pass).
 
-The better of the plans (by their exact J) is then refined (``DPGrid.refine``, module
-``refine``): with its compressor schedule fixed, its secondary schedule and charge modes
+The better of the plans (by their exact J) is then refined (``DPGrid.refine``, below,
+"Refinement"): with its compressor schedule fixed, its secondary schedule and charge modes
 are re-solved by a one-dimensional DP on a 0.25 Wh battery grid, which resolves the
 "one more run" cliffs that the temperature interpolation smears (about 3 ms; the refined
 plan is kept only if its exact J is lower). In a closed loop, :class:`WarmDP` centres the
@@ -72,10 +72,10 @@ Speed (a 144-step solve takes a few milliseconds warm-started, refinement includ
 one core: ``hems bench`` measures it; the same passes in plain numpy, ``DPGrid.kernel =
 "numpy"``, take about 25 ms):
 
-* The passes run as compiled loops (``dpkernels``; built ahead of time into an extension
-  module once per machine, ``dpaot``, else numba's JIT cached on disk) that compute the
-  same numbers in the same order as the numpy passes (``dpnumpy``); the structure below is
-  what makes either fast.
+* The passes run as compiled loops (``kernels``: in C, ``_ckernels.c``, an extension
+  module built with the package, else numba's JIT of ``kernels`` cached on disk) that
+  compute the same numbers in the same order as the numpy passes (``passes``); the
+  structure below is what makes either fast.
 * The T successor ``a T + b_on u_fr + d T_house(k)`` is an affine map of the grid, so the
   interpolation along T is a row gather of S and of its row differences per (k, u_fr),
   shared by all actions with that ``u_fr``.
@@ -91,7 +91,7 @@ one core: ``hems bench`` measures it; the same passes in plain numpy, ``DPGrid.k
 Grid (``DPGrid``)
 -----------------
 E: uniform on [e_lo, e_hi], step ``e_step_wh`` (shrunk so that it divides the range);
-a pass stores only its windows of it (``dpgrid``), and a full-range pass has at most
+a pass stores only its windows of it (``grid``), and a full-range pass has at most
 ``max_e_cells`` cells (its spacing widened for a large battery).
 T: ``t_step_c`` on [t_lo, t_hi + t_fine_margin_c] (with t_hi a node) and ``t_coarse_step_c``
 above, up to the first node >= max(T0, max T_house). Since a + d = 1 and b_on <= 0, T' is a
@@ -101,9 +101,30 @@ the band the fridge is cooled whenever it can be (the slack term dominates every
 term) and V is close to linear in T there, so a coarse spacing loses little; set
 ``t_coarse_step_c = t_step_c`` for a uniform grid. Below t_lo nothing is feasible.
 
-Modules: ``dpgrid`` (grid, actions, stages, windows), ``dpkernels`` and ``dpnumpy`` (the
-passes; ``dpaot`` builds and loads ``dpkernels`` ahead of time), ``refine`` (the
-refinement), ``dpcore`` (what they share); this one runs a solve.
+Refinement
+----------
+Why: the two-dimensional DP interpolates its value function in the fridge
+temperature as well as in the battery energy, and where the energy at which the battery can
+just carry one more secondary step through the night depends on the temperature, that cliff
+is smeared over a whole temperature cell: the plan may then serve one step early in the
+horizon where the optimum skips it to serve two later ones (the worst solve of the bench
+week, 1.2 % above the best J, was of this kind). With the compressor schedule fixed the
+fridge trajectory, its slack and its energy are fixed too, so what is left is a
+one-dimensional problem in E that a fine grid (0.25 Wh) solves in a few milliseconds,
+cliffs included to within a grid cell.
+
+Method: backward value iteration over per-stage windows of E (a tube around the plan's
+battery path, the same windows as the DP's tube pass) with linear interpolation, using the
+DP's actions that share the plan's compressor decision; a charge clipped at ``e_hi`` lands
+on ``e_hi`` with its Gamma recomputed. Then a forward pass from the measured energy picks,
+at each step, the action minimising stage cost + interpolated value at the exact successor,
+and the result is replayed by ``simulate_model``. The refined plan replaces the DP's only
+if it is feasible and its exact J is lower, so refinement never makes a plan worse.
+
+Modules of the package, each importing only those before it: ``grid`` (settings, actions,
+windows, interpolation: what every pass shares), ``kernels`` (the passes as numba loops,
+and their C copy ``_ckernels.c``), ``passes`` (the passes in numpy
+and in the kernels); this one runs a solve.
 """
 
 from __future__ import annotations
@@ -113,43 +134,40 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from resilient_hems.control.mpc import dpnumpy
-from resilient_hems.control.mpc.dpcore import (
-    SNAP_2D,
+from resilient_hems.control.mpc.dp.grid import (
+    DEFAULT_GRID,
+    DEFAULT_REFINE,
     Action,
     ActionTable,
-    compiled,
-    model_params,
-    replay,
-    simulate_compiled,
-    stage_layout,
-)
-from resilient_hems.control.mpc.dpgrid import (
-    DEFAULT_GRID,
     DPGrid,
     EWindows,
     Kernel,
-    Stages,
+    RefineGrid,
     action_table,
     check,
     full_windows,
     interp,
     locate_t,
-    stages,
+    model_params,
     tube_windows,
 )
-from resilient_hems.control.mpc.dpgrid import actions as _actions  # noqa: F401 (tests)
+from resilient_hems.control.mpc.dp.passes import (
+    Stages,
+    replay,
+    simulate_compiled,
+    stages,
+    sweep_1d_compiled,
+    sweep_1d_numpy,
+    sweep_2d_compiled,
+    sweep_2d_numpy,
+)
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
     HorizonInputs,
     Plan,
     objective,
 )
-from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid, refine_secondary
-from resilient_hems.control.mpc.refine import compiled_passes as warm_refine
 from resilient_hems.messages import SolveStatus
-
-__all__ = ["DPGrid", "WarmDP", "refine_plan", "solve_dp", "warm_up_kernels"]
 
 
 @dataclass
@@ -181,49 +199,14 @@ class _Pass:
     n_cols: int
 
 
-def _sweep_numpy(pb: _Problem, st: Stages, ew: EWindows
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, int]:
-    assert pb.acts is not None
-    stored = dpnumpy.backward(st, ew, pb.acts)
-    u_fr, u_s, fast, feasible = dpnumpy.forward(st, ew, stored, pb.acts)
-    return u_fr, u_s, fast, feasible, stored[0], sum(int(s.size) for s in stored)
-
-
-def _sweep_compiled(pb: _Problem, st: Stages, ew: EWindows
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, int]:
-    """Both passes in the kernels: all stages' values in one flat buffer."""
-    tab, par = pb.table, pb.par
-    model, inputs, n = st.model, st.inputs, st.model.n
-    lo, hi = ew.lo.astype(np.int64), ew.hi.astype(np.int64)
-    rows = st.rows.astype(np.int64)
-    base, n_rows, n_cols = stage_layout(rows, lo, hi)
-    kern = compiled()
-    vals = np.empty(int(base[-1]), dtype=st.dtype)
-    scratch = (int(n_rows.max()), int(n_cols.max()))
-    g = np.empty(scratch, dtype=st.dtype)
-    kern.backward_2d(rows, st.first_ok.astype(np.int64), st.has_u,
-                     st.t_idx.astype(np.int64), st.t_wt, st.slack,
-                     np.asarray(st.offsets, dtype=np.float64), tab.start, tab.u_fr, tab.u_s,
-                     tab.delta, tab.cost, ew.step_wh, ew.cells, lo, hi, par, SNAP_2D, base,
-                     vals, g)
-    u_fr, u_s, fast = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
-    idle = np.asarray(inputs.pv_wh, dtype=np.float64)[:n]  # idle_actions' net
-    normal = min(1.0, model.gamma_max) * model.battery.charge_limit_wh
-    feasible = kern.forward_2d(
-        float(inputs.t_fr0_c), float(inputs.e_bat0_wh),
-        np.asarray(inputs.t_house_c, dtype=np.float64)[:n], st.tg, rows, lo, hi, ew.step_wh,
-        base, vals, tab.start, tab.u_fr, tab.u_s, tab.fast, tab.net, tab.cap, tab.cost, idle,
-        normal, par, u_fr, u_s, fast)
-    stage0 = vals[base[0]:base[1]].reshape(int(n_rows[0]), int(n_cols[0]))
-    return u_fr, u_s, fast, bool(feasible), stage0, int(vals.size)
-
-
 def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
     model, inputs = st.model, st.inputs
     if kernel == "numpy":
-        u_fr, u_s, fast, feasible, stage0, n_states = _sweep_numpy(pb, st, ew)
+        assert pb.acts is not None
+        u_fr, u_s, fast, feasible, stage0, n_states = sweep_2d_numpy(st, ew, pb.acts)
     else:
-        u_fr, u_s, fast, feasible, stage0, n_states = _sweep_compiled(pb, st, ew)
+        u_fr, u_s, fast, feasible, stage0, n_states = sweep_2d_compiled(st, ew, pb.table,
+                                                                        pb.par)
     gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, u_fr, u_s, fast)
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
@@ -315,18 +298,46 @@ def _refine(pb: _Problem, plan: Plan, refine: RefineGrid, kernel: Kernel) -> Pla
         return None
     windows = tube_windows(pb.model, refine.e_step_wh, refine.half_width_wh,
                            _battery_path(pb.inputs, plan))
-    return refine_secondary(pb.model, pb.inputs, plan, pb.table, windows.lo, windows.hi,
+    return _refine_secondary(pb.model, pb.inputs, plan, pb.table, windows.lo, windows.hi,
                             windows.step_wh, windows.cells, kernel)
 
 
 def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
                 refine: RefineGrid = DEFAULT_REFINE, kernel: Kernel = "numba") -> Plan | None:
     """``plan`` with its secondary schedule and charge modes re-solved on ``refine``'s
-    battery grid and its compressor schedule kept (see ``refine``); None if that is not
+    battery grid and its compressor schedule kept ("Refinement" above); None if that is not
     strictly better in exact J or ``plan`` is not feasible."""
     if plan.status is not SolveStatus.OPTIMAL:
         return None
     return _refine(_problem(model, inputs, kernel), plan, refine, kernel)
+
+
+def _refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
+                     table: ActionTable, lo: np.ndarray, hi: np.ndarray, step_wh: float,
+                     cells: int, kernel: str = "numba") -> Plan | None:
+    """The best plan with ``plan``'s compressor schedule on the given E windows (stage k
+    holds global columns lo[k]..hi[k] of the grid e_lo + step_wh * c, c = 0..cells), or
+    None if it is not strictly better than ``plan`` in exact J; ``table`` holds the DP's
+    actions of every stage."""
+    n = model.n
+    u_fr = np.asarray(plan.u_fr).round().astype(np.int64)
+    if kernel == "numpy":
+        acts = [[a for a in table.stage(k) if a.u_fr == u_fr[k]] for k in range(n)]
+        if any(not stage for stage in acts):
+            return None
+        u_s, fast = sweep_1d_numpy(model, inputs, acts, lo, hi, step_wh, cells)
+    else:
+        u_s, fast = sweep_1d_compiled(model, inputs, table, lo, hi, step_wh, cells, u_fr)
+    if u_s is None:
+        return None
+    gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, plan.u_fr, u_s, fast)
+    if not ok.all():
+        return None
+    value = objective(model, u_s, gamma, t_fr, e_bat)
+    if not value < plan.objective - 1e-9 * max(1.0, abs(plan.objective)):
+        return None
+    return Plan(u_fr=np.asarray(plan.u_fr, dtype=float).copy(), u_s=u_s, gamma=gamma,
+                t_fr_c=t_fr, e_bat_wh=e_bat, objective=value, status=SolveStatus.OPTIMAL)
 
 
 def _guide_pass(pb: _Problem, grid: DPGrid) -> tuple[_Pass, float]:
@@ -354,12 +365,12 @@ def _binds(model: ControllerModel, windows: EWindows, path: np.ndarray) -> bool:
 
 
 def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
-    """Load the kernels (``dpcore.compiled``: the module built ahead of time, building it
-    the first time on a machine, about 25 s; else numba's JIT, compiling or loading from
-    its cache) and run each once for ``dtype`` values on a 3-step horizon of ``model``'s
-    house; returns the seconds it took (about 0.01 s when built, 0.3 s from the JIT's
-    cache). Done before a closed loop starts, so that no solve pays it against the
-    deadline; a second call in the same process costs nothing."""
+    """Load the kernels (``passes.compiled``: the C extension built with the package; else
+    numba's JIT, compiling or loading from its cache) and run each once for ``dtype``
+    values on a 3-step horizon of ``model``'s house; returns the seconds it took (about
+    0.001 s in C, 0.3 s from the JIT's cache, a few seconds when the JIT compiles). Done
+    before a closed loop starts, so that no solve pays it against the deadline; a second
+    call in the same process costs nothing."""
     t0 = time.perf_counter()
     if dtype in _WARM:
         return 0.0
@@ -371,8 +382,8 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     grid = replace(DEFAULT_GRID, dtype=dtype, guide=None)  # type: ignore[arg-type]
     pb = _problem(m, inp, "numba")
     windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
-    _sweep_compiled(pb, stages(m, inp, grid, pb.has_u), windows)
-    warm_refine(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
+    sweep_2d_compiled(stages(m, inp, grid, pb.has_u), windows, pb.table, pb.par)
+    sweep_1d_compiled(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
     simulate_compiled(m, inp, np.ones(3), np.ones(3))
     _WARM.add(dtype)
     return time.perf_counter() - t0

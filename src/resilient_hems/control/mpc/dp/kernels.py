@@ -1,9 +1,9 @@
 """The DP's passes as compiled loops (numba, cached on disk): the backward and forward passes
-of the two-dimensional DP (``dp``) and of the refinement (``refine``).
+of the two-dimensional DP and of the refinement (see ``solver``).
 
-They compute exactly what the numpy passes compute (``dpnumpy`` and ``refine``'s numpy
-path), element by element in the same order and the same float type: a stage's S_{k+1} is
-interpolated along T per row (g = S[i] + (S[i+1] - S[i]) w), then each action relaxes
+They compute exactly what the numpy passes compute (``passes``), element by element in the
+same order and the same float type: a stage's S_{k+1} is interpolated along T per row
+(g = S[i] + (S[i+1] - S[i]) w), then each action relaxes
 ``best[i, j] = min(best[i, j], ((g[i, j+m+1] - g[i, j+m]) f + g[i, j+m]) + c)`` over its
 columns, f and c rounded to the value type first as numpy does with a Python scalar, ties
 resolved as np.minimum does; no fused multiply-adds (numba's default, no fastmath). Loops
@@ -16,13 +16,16 @@ bit, and the kernels' battery and fridge steps against ``models.battery.bus_step
 ``models.fridge.next_temperature_c``.
 
 The entry points release the GIL (``nogil``), so the closed loop's deadline watcher can run
-while a pass does. The passes do not call this module's functions directly: ``dpaot``
-builds them ahead of time into an extension module that loads without numba (about 100 MB
-less memory a process) and falls back to them, numba's JIT, if it cannot. Under the JIT the
-first call in a fresh environment compiles (a few seconds, once per machine: numba writes
-the machine code next to this module, or under ``NUMBA_CACHE_DIR``); later processes load
-it (``compile_report`` tells which happened; ``dp.warm_up_kernels`` does it before a closed
-loop starts).
+while a pass does. The passes do not call this module's functions directly, nor import it:
+they run its C copy, ``_ckernels.c`` (the same operations in the same float types, built
+with the package by ``setup.py``: a process that runs it never imports numba, about 100 MB
+less memory), and fall back to these, numba's JIT, if it is not built (``passes.compiled``,
+``resilient_hems.native``). ``tests/unit/test_dp_aot.py`` checks every entry point's
+outputs against the C copy's bit for bit, so an edit here needs the same edit there. Under
+the JIT the first call in a fresh environment compiles (a few seconds, once per machine:
+numba writes the machine code next to this module, or under ``NUMBA_CACHE_DIR``); later
+processes load it (``compile_report`` tells which happened; ``solver.warm_up_kernels``
+does it before a closed loop starts).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from resilient_hems.control.mpc.dpcore import (
+from resilient_hems.control.mpc.dp.grid import (
     BIG,
     CLIP_EPS,
     DIS_LIM,
@@ -64,7 +67,7 @@ from resilient_hems.control.mpc.dpcore import (
 
 @njit(cache=True)
 def successor(e, net, cap, cost, u_s, k, n, par):  # pragma: no cover - compiled
-    """(E', cost, shortfall): ``dpcore.successor`` with ``bus_step_wh`` written out in the
+    """(E', cost, shortfall): ``grid.successor`` with ``bus_step_wh`` written out in the
     same operations (charge capped by the headroom to e_hi; a deficit drawn in full)."""
     eta_c, eta_d = par[ETA_C], par[ETA_D]
     if net >= 0:
@@ -93,7 +96,7 @@ def _lerp(a, b, f):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _interp_2d(vals, base, n_cols, i, wt, x):  # pragma: no cover - compiled
-    """``dpgrid.interp`` on the block at ``base`` (n_cols wide), local row i, weight wt."""
+    """``grid.interp`` on the block at ``base`` (n_cols wide), local row i, weight wt."""
     last = n_cols - 1
     if x < -EDGE or x > last + EDGE:
         return BIG
@@ -118,7 +121,7 @@ def _interp_1d(vals, base, n_cols, x):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _shift(delta, he, dm, wk, wn, snap):  # pragma: no cover - compiled
-    """``dpcore.shift``: (cells, whole, frac, first, stop)."""
+    """``grid.shift``: (cells, whole, frac, first, stop)."""
     s = delta / he
     if abs(s - np.rint(s)) < snap:
         s = np.rint(s)
@@ -134,7 +137,7 @@ def _shift(delta, he, dm, wk, wn, snap):  # pragma: no cover - compiled
 @njit(cache=True)
 def reachable_rows(t_idx, first_ok, has_u, i0):  # pragma: no cover - compiled
     """Rows per stage closed under the dynamics: stage 0 is the cell of T0 (rows i0, i0+1),
-    stage k+1 the hull of the successor cells of stage k's rows (``dpgrid.stages``)."""
+    stage k+1 the hull of the successor cells of stage k's rows (``passes.stages``)."""
     n, nt = t_idx.shape[0], t_idx.shape[2]
     rows = np.empty((n + 1, 2), np.int64)
     rows[0, 0], rows[0, 1] = i0, i0 + 1
@@ -316,7 +319,7 @@ def _locate_t(tg, t, r0, r1):  # pragma: no cover - compiled
 def forward_2d(t0, e0, t_house, tg, rows, lo, hi, he, base, vals, a_start, a_u, a_us,
                a_fast, a_net, a_cap, a_cost, idle_net, normal_cap, par, u_fr, u_s, fast
                ):  # pragma: no cover - compiled
-    """``dpnumpy.forward``: fills u_fr, u_s, fast; returns whether every step had an action
+    """``passes``' 2-D forward pass: fills u_fr, u_s, fast; returns whether every step had an action
     within the hard limits."""
     n = lo.shape[0] - 1
     feasible = True
@@ -368,7 +371,7 @@ def forward_2d(t0, e0, t_house, tg, rows, lo, hi, he, base, vals, a_start, a_u, 
 @njit(cache=True, nogil=True)
 def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cells, par, snap,
                 base, vals):  # pragma: no cover - compiled
-    """``refine``'s V_k on every stage's window into ``vals`` (stage k at base[k]), using
+    """The refinement's V_k on every stage's window into ``vals`` (stage k at base[k]), using
     the actions that share the plan's compressor decision; False if a stage has none."""
     n = lo.shape[0] - 1
     e_lo, e_hi = par[E_LO], par[E_HI]
@@ -427,7 +430,7 @@ def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cell
 @njit(cache=True, nogil=True)
 def forward_1d(e0, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost, plan_u_fr, lo, hi, he,
                base, vals, par, u_s, fast):  # pragma: no cover - compiled
-    """``refine``'s forward pass: fills u_s and fast; False where a step has no action
+    """The refinement's forward pass: fills u_s and fast; False where a step has no action
     with a finite value (the refinement then gives up)."""
     n = lo.shape[0] - 1
     e_cur = e0

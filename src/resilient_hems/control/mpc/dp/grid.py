@@ -1,12 +1,17 @@
-"""The dynamic programme's grid and what every pass shares: ``DPGrid`` (the settings), the
-temperature nodes, the actions of every stage, the temperature successors of the rows and
-the reachable rows (``Stages``), and the battery windows of a pass (``EWindows``: the
-whole range, or a tube around a battery path). See ``dp`` for the method.
+"""What every part of the dynamic programme shares, at the bottom of the package (``kernels``,
+``passes`` and ``solver`` read it; it reads none of them): the settings (``DPGrid``, and
+``RefineGrid`` for the refinement), the tolerances, the actions of every stage
+(``ActionTable``), an action's exact battery successor, the column shift an action makes on
+a stage's window of the E grid, the temperature nodes, the battery windows of a pass
+(``EWindows``: the whole range, or a tube around a battery path), interpolation that is
+exact at the nodes, and the model's numbers as the compiled kernels read them. The kernels
+read the same constants and step the battery the same way
+(``tests/unit/test_dp_kernels.py``). See ``solver`` for the method.
 
 Only windows are ever stored: a pass holds, per stage, the columns lo[k]..hi[k] of the
 global E grid ``e_lo + step_wh * c``, never an array over the whole battery range, so a
 tube pass costs the same for any battery size; the full-range (guide) pass has at most
-``max_e_cells`` columns, its spacing widened for a larger battery (``guide_e_step_wh`` in a
+``max_e_cells`` columns, its spacing widened for a larger battery (``full_e_step_wh`` in a
 plan's info says which spacing it used)."""
 
 from __future__ import annotations
@@ -14,28 +19,169 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
-from resilient_hems.control.mpc.dpcore import (
-    BIG,
-    EDGE,
-    TOL_E,
-    TOL_G,
-    TOL_T,
-    Action,
-    ActionTable,
-    compiled,
-    lerp,
-)
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs
-from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid
-from resilient_hems.models.fridge import next_temperature_c
+from resilient_hems.models.battery import bus_step_wh
+
+TOL_E = 1e-9
+"""simulate_model's tolerance on e_lo and on the discharge cap [Wh]."""
+TOL_T = 1e-9
+"""simulate_model's tolerance on t_lo [degC]."""
+TOL_G = 1e-12
+"""simulate_model's tolerance on gamma_min [-]."""
+BIG = 1e30
+"""Value of an infeasible state or successor (finite, so the arithmetic stays clean)."""
+SNAP_2D = 1e-6
+"""The two-dimensional DP: E shifts this close to a whole number of cells are taken as whole."""
+SNAP_1D = 1e-9
+"""The refinement: the same for its finer battery grid."""
+EDGE = 1e-6
+"""A successor this far (in cells) outside a window's columns is rounding, not outside."""
+CLIP_EPS = 1e-12
+"""Cells whose clipped-charge boundary is within this of a node count as clipped."""
+
+
+class Action(NamedTuple):
+    """One decision of a step that passes its limits on Gamma.
+
+    ``net`` is PV minus load at the battery bus [Wh], ``cap`` the charge cap of the mode
+    [Wh], ``delta`` the battery change [Wh] before clipping at e_hi, ``cost`` the gamma,
+    fast and secondary terms when not clipped."""
+
+    u_fr: int
+    u_s: int
+    fast: bool
+    net: float
+    cap: float
+    delta: float
+    cost: float
+
+
+@dataclass(frozen=True)
+class ActionTable:
+    """Every stage's actions as flat arrays (what the compiled kernels read): stage k's are
+    rows start[k]..start[k+1]-1, in the order of :meth:`stage`."""
+
+    start: np.ndarray  # (N + 1,) int64
+    u_fr: np.ndarray  # int64
+    u_s: np.ndarray  # int64
+    fast: np.ndarray  # bool
+    net: np.ndarray  # float64, as Action
+    cap: np.ndarray
+    delta: np.ndarray
+    cost: np.ndarray
+
+    def stage(self, k: int) -> list[Action]:
+        """Stage k's actions as :class:`Action` tuples."""
+        i, j = int(self.start[k]), int(self.start[k + 1])
+        cols = (self.u_fr[i:j].tolist(), self.u_s[i:j].tolist(), self.fast[i:j].tolist(),
+                self.net[i:j].tolist(), self.cap[i:j].tolist(), self.delta[i:j].tolist(),
+                self.cost[i:j].tolist())
+        return [Action(*a) for a in zip(*cols, strict=True)]
+
+    def lists(self) -> list[list[Action]]:
+        """Every stage's actions (what the numpy passes read)."""
+        return [self.stage(k) for k in range(len(self.start) - 1)]
+
+    def has_u(self) -> np.ndarray:
+        """(N, 2): whether stage k has an action with u_fr = 0, 1."""
+        n = len(self.start) - 1
+        stage = np.repeat(np.arange(n), np.diff(self.start))
+        out = np.zeros((n, 2), dtype=np.bool_)
+        out[stage, self.u_fr] = True
+        return out
+
+
+def successor(model: ControllerModel, a: Action, e_wh: float, k: int
+              ) -> tuple[float, float, float]:
+    """(E', cost, shortfall) of action ``a`` at step k from battery energy ``e_wh``, as
+    ``simulate_model`` steps it: a charge clipped at e_hi has its Gamma terms recomputed;
+    shortfall is how far a discharge lands below e_lo (beyond the tolerance) [Wh]."""
+    w, b = model.weights, model.battery
+    net, cap, cost = a.net, a.cap, a.cost
+    e_next, charge = bus_step_wh(e_wh, net, cap, b)
+    if net >= 0:
+        if charge < min(net, cap):
+            gamma = charge / b.charge_limit_wh
+            cost = (w.gamma * gamma + w.fast * max(gamma - 1.0, 0.0)
+                    - w.secondary * (model.n - k) * a.u_s)
+        return e_next, cost, 0.0
+    return e_next, cost, max(b.e_lo_wh - TOL_E - e_next, 0.0)
+
+
+@dataclass(frozen=True)
+class Shift:
+    """An action's E successor on the next stage's window: local column ``l + whole +
+    frac`` for column l of this stage's window; columns ``first..stop-1`` land inside it
+    (unclipped), ``cells`` is the shift in grid cells."""
+
+    cells: float
+    whole: int
+    frac: float
+    first: int
+    stop: int
+
+
+def shift(delta_wh: float, step_wh: float, offset: int, width: int, width_next: int,
+          snap: float) -> Shift:
+    """The shift of a battery change ``delta_wh`` between a stage's window (``width``
+    columns) and the next one (``width_next`` columns, starting ``offset`` columns before
+    this one's start); shifts within ``snap`` of a whole number of cells are taken as whole."""
+    s = delta_wh / step_wh
+    if abs(s - round(s)) < snap:
+        s = float(round(s))
+    m = math.floor(s)
+    f = s - m
+    whole = m + offset
+    return Shift(s, whole, f, max(0, -whole),
+                 min(width, width_next - whole - (1 if f > 0.0 else 0)))
+
+
+def lerp(a: float, b: float, f: float) -> float:
+    """a + f (b - a), exact at f = 1: with a = 1e30 (infeasible) the difference would
+    cancel to 0."""
+    return b if f == 1.0 else a + f * (b - a)
+
+
+PAR_NAMES = ("E_LO", "E_HI", "ETA_C", "ETA_D", "UNIT", "W_BAT", "W_GAM", "W_FAST", "W_SEC",
+             "T_LO", "FR_A", "FR_B", "FR_D", "E_ON", "ETA_INV", "G_MIN", "G_MAX", "DIS_LIM")
+(E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D, E_ON,
+ ETA_INV, G_MIN, G_MAX, DIS_LIM) = range(len(PAR_NAMES))
+
+
+def model_params(model: ControllerModel) -> np.ndarray:
+    """The model's numbers as one float64 vector, indexed by E_LO, E_HI, ... above: what
+    the compiled kernels (``kernels``) read."""
+    b, w, f = model.battery, model.weights, model.fridge
+    return np.array([b.e_lo_wh, b.e_hi_wh, b.eta_charge, b.eta_discharge, b.charge_limit_wh,
+                     w.battery, w.gamma, w.fast, w.secondary, model.t_lo_c, f.a, f.b_on_c,
+                     f.d, f.energy_on_wh, model.eta_inverter, model.gamma_min,
+                     model.gamma_max, b.discharge_limit_wh], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class RefineGrid:
+    """Battery grid of the refinement: spacing ``e_step_wh`` in a tube of
+    +- ``half_width_wh`` around the plan's battery path."""
+
+    e_step_wh: float = 0.25
+    half_width_wh: float = 300.0
+
+    def __post_init__(self) -> None:
+        for name in ("e_step_wh", "half_width_wh"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"RefineGrid.{name} must be positive, got {getattr(self, name)}")
+
+
+DEFAULT_REFINE = RefineGrid()
+
 
 Kernel = Literal["numba", "numpy"]
-"""How a pass runs: compiled loops (``dpkernels``, the default) or the numpy slicing of
-``dpnumpy``; both compute the same numbers in the same order."""
+"""How a pass runs: compiled loops (``kernels``, the default) or numpy slicing (both in
+``passes``); both compute the same numbers in the same order."""
 
 
 @dataclass(frozen=True)
@@ -54,9 +200,10 @@ class DPGrid:
     range. A full-range pass (the guide, or ``guide = None``) widens its spacing where more
     than ``max_e_cells`` cells would be needed, so no battery grows the grid without bound.
     ``dtype`` is the float type of the value arrays: float32 is about twice as fast and,
-    with the offsets described in ``dp``, resolves the objective to ~1e-4 near good
+    with the offsets described in ``solver``, resolves the objective to ~1e-4 near good
     states. ``refine`` re-solves the secondary schedule and charge modes of the plan on a
-    fine battery grid with its compressor schedule fixed (``refine``); None skips it.
+    fine battery grid with its compressor schedule fixed (``solver``, "Refinement"); None
+    skips it.
     ``kernel`` chooses compiled loops or numpy slicing (:data:`Kernel`).
     """
 
@@ -182,23 +329,6 @@ def idle_actions(model: ControllerModel, inputs: HorizonInputs) -> list[Action]:
     return [Action(0, 0, False, g, normal, 0.0, 0.0) for g in pv]
 
 
-@dataclass
-class Stages:
-    """What every pass shares: the T grid and its successors, the actions, the offsets."""
-
-    model: ControllerModel
-    inputs: HorizonInputs
-    dtype: np.dtype
-    tg: np.ndarray
-    t_idx: np.ndarray  # (n, 2, nt): cell of the T successor of each row per (k, u_fr)
-    t_wt: np.ndarray  # its interpolation weight
-    first_ok: np.ndarray  # (n, 2): first row whose successor stays above t_lo
-    slack: np.ndarray  # (n, nt): slack cost of landing on each row from stage k
-    rows: np.ndarray  # (n + 1, 2): reachable rows per stage
-    has_u: np.ndarray  # (n, 2): whether stage k has an action with u_fr = 0, 1
-    offsets: list[float]  # O_k of the module docstring of dp
-
-
 @dataclass(frozen=True)
 class EWindows:
     """Battery grid of one pass: nodes e_lo + step_wh * c, c = 0..cells; stage k holds
@@ -208,56 +338,6 @@ class EWindows:
     cells: int
     lo: np.ndarray
     hi: np.ndarray
-
-
-def stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid, has_u: np.ndarray
-           ) -> Stages:
-    """The T grid of ``grid`` for these inputs, its successors and reachable rows."""
-    n, w = model.n, model.weights
-    t_house = np.asarray(inputs.t_house_c, dtype=float)[:n]
-    sec_on = np.asarray(inputs.secondary_wh, dtype=float)[:n] > 0
-    t0 = float(inputs.t_fr0_c)
-    dt = np.dtype(grid.dtype)
-    tg = t_grid(model, grid, max(t0, float(t_house.max())))
-    nt = len(tg)
-    tp = next_temperature_c(tg[None, None, :], np.arange(2.0)[None, :, None],
-                            t_house[:, None, None], model.fridge)
-    pos = np.clip(tp, tg[0], tg[-1])
-    t_idx = np.clip(np.searchsorted(tg, pos, side="right") - 1, 0, nt - 2)
-    t_wt = ((pos - tg[t_idx]) / (tg[t_idx + 1] - tg[t_idx])).astype(dt)
-    t_ok = tp >= model.t_lo_c - TOL_T
-    first_ok = np.where(t_ok.any(axis=2), t_ok.argmax(axis=2), nt)  # tp increases with T
-    slack = (w.zeta * model.time_weights[:, None] * np.maximum(tg - model.t_hi_c, 0.0)
-             ).astype(dt)
-    # reachable rows per stage (closed under the dynamics)
-    i0 = min(max(bisect.bisect_right(tg.tolist(), t0) - 1, 0), nt - 2)
-    reach = reachable_rows if grid.kernel == "numpy" else compiled().reachable_rows
-    rows = reach(t_idx, first_ok, has_u, i0)
-    offsets = np.where(sec_on, -w.secondary * model.time_weights, 0.0).tolist()
-    return Stages(model, inputs, dt, tg, t_idx, t_wt, first_ok, slack, rows, has_u, offsets)
-
-
-def reachable_rows(t_idx: np.ndarray, first_ok: np.ndarray, has_u: np.ndarray, i0: int
-                   ) -> np.ndarray:
-    """Rows per stage closed under the dynamics: stage 0 is the cell of T0 (rows i0, i0+1),
-    stage k+1 the hull of the successor cells of stage k's rows; (N+1, 2). The numpy
-    passes' copy of ``dpkernels.reachable_rows`` (the same rows)."""
-    n, nt = t_idx.shape[0], t_idx.shape[2]
-    rows = np.empty((n + 1, 2), np.int64)
-    rows[0] = i0, i0 + 1
-    r0, r1 = i0, i0 + 1
-    ok, has = first_ok.tolist(), has_u.tolist()
-    for k in range(n):
-        lo_i, hi_i = nt, -1
-        for u in (0, 1):
-            fr = max(r0, ok[k][u])
-            if fr <= r1 and has[k][u]:
-                lo_i = min(lo_i, int(t_idx[k, u, fr]))
-                hi_i = max(hi_i, int(t_idx[k, u, r1]) + 1)
-        if hi_i >= 0:
-            r0, r1 = lo_i, hi_i
-        rows[k + 1] = r0, r1
-    return rows
 
 
 def full_windows(model: ControllerModel, step_wh: float, max_cells: int) -> EWindows:
@@ -299,3 +379,14 @@ def interp(v: np.ndarray, t_pos: tuple[int, float], x: float) -> float:
     row0 = lerp(float(v[i, j]), float(v[i, j + 1]), we)
     row1 = lerp(float(v[i + 1, j]), float(v[i + 1, j + 1]), we)
     return lerp(row0, row1, wt)
+
+
+def interp_1d(v: np.ndarray, x: float) -> float:
+    """Linear interpolation of a stage vector at local E cell position x (the refinement's
+    ``interp``): BIG outside its cells, or where it has fewer than two."""
+    last = len(v) - 1
+    if x < -EDGE or x > last + EDGE or last < 1:
+        return BIG
+    j = min(max(math.floor(x), 0), last - 1)
+    f = min(max(x - j, 0.0), 1.0)
+    return lerp(float(v[j]), float(v[j + 1]), f)
