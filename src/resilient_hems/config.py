@@ -23,6 +23,8 @@ from pydantic import Field, ValidationError, model_validator
 
 from resilient_hems.config_fields import Section, fields_toml, related_error, toml_value
 from resilient_hems.config_fields import num_field as num
+from resilient_hems.food_safety import DEFAULT_RULES, FoodSafetyRules
+from resilient_hems.userfiles import NotRegularFile, TooLarge, read_regular_file
 
 # In steps: days * 86400 / step_s is computed in floating point, so 0.7 d at 60 s comes out
 # as 1007.9999999999999 steps, and an exact modulo rejected it.
@@ -264,6 +266,13 @@ class ControllerConfig(Section):
     gamma_min: float = num(-1.0, -10, 0, "lower bound of Gamma [-]")
     gamma_max: float = num(2.0, 0, 10, "upper bound of Gamma [-]")
     threads: int = num(1, 1, 64, "solver threads [-]")
+    # The paper's charge rule, c = 1 if E_pv > E_hl, with the shed loads' zero house load
+    # says yes; REPRODUCTION.md, interpretation 12, measures the other reading.
+    baseline_charges_when_shed: bool = Field(
+        True,
+        description="the baseline charges from PV while it sheds every load (the paper's "
+        "rule as printed); false: no charging in those steps",
+    )
 
 
 class SimulationConfig(Section):
@@ -350,13 +359,20 @@ class FaultConfig(Section):
 
 class FoodSafetyConfig(Section):
     """Food-safety rules every run is judged by (``food_safety``): USDA / FoodSafety.gov,
-    "Food Safety During Power Outage"; CDC, "Keep Food Safe After a Disaster or Emergency"."""
+    "Food Safety During Power Outage"; CDC, "Keep Food Safe After a Disaster or Emergency".
+    The defaults are ``food_safety.DEFAULT_RULES`` (one source); conventions there."""
 
-    usda_temp_c: float = num(4.4, -10, 20, "perishables are at risk above this: 40 F [degC]")
-    usda_max_h: float = num(
-        2.0, 0, 72, "USDA: discard after more than this above usda_temp_c [h]")
-    cdc_max_no_power_h: float = num(
-        4.0, 0, 72, "CDC (the paper's rule): discard after this long without power [h]")
+    usda_temp_c: float = num(DEFAULT_RULES.usda_temp_c, -10, 20,
+                             "perishables are at risk above this: 40 F = 4.444 degC [degC]")
+    usda_max_h: float = num(DEFAULT_RULES.usda_max_h, 0, 72,
+                            "USDA: discard after more than this above usda_temp_c in all [h]")
+    cdc_max_no_power_h: float = num(DEFAULT_RULES.cdc_max_no_power_h, 0, 72,
+                                    "CDC (the paper's rule): discard after this long without "
+                                    "power in all [h]")
+
+    def rules(self) -> FoodSafetyRules:
+        """These thresholds as the food-safety module's rules."""
+        return FoodSafetyRules(**self.model_dump())
 
 
 class ScenarioConfig(Section):
@@ -451,15 +467,33 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> ScenarioConfig
         raise ConfigError(_format_errors(err, source)) from None
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest scenario TOML read [B]: ``hems config show`` writes about 8 KB, so 1 MiB is room
+for any comment a user adds, and a ``--config`` naming something else (a data file,
+``/dev/zero``) ends at once instead of when memory runs out."""
+
+
 def load_config(path: str | Path | None) -> ScenarioConfig:
-    """Read a TOML scenario; ``None`` gives the defaults (the paper's base case)."""
+    """Read a TOML scenario; ``None`` gives the defaults (the paper's base case).
+
+    Only a regular file of at most :data:`MAX_CONFIG_BYTES` is read (a FIFO or a device is
+    refused before it is opened); every failure is a :class:`ConfigError` naming the file.
+    """
     if path is None:
         return ScenarioConfig()
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_regular_file(path, MAX_CONFIG_BYTES)
     except OSError as err:
         raise ConfigError(f"cannot read configuration {path}: {err.strerror}") from None
+    except NotRegularFile as err:
+        raise ConfigError(f"cannot read configuration {path}: {err}; give the path of a "
+                          "scenario TOML (hems config show writes one)") from None
+    except TooLarge as err:
+        raise ConfigError(
+            f"cannot read configuration {path}: {err} for a scenario TOML (MAX_CONFIG_BYTES; "
+            "hems config show writes about 8 KB); check that it names a scenario TOML"
+        ) from None
     try:
         # TOML is UTF-8 by definition; the locale's encoding must not decide. A BOM, as
         # some Windows editors write, is not an error.
@@ -471,9 +505,14 @@ def load_config(path: str | Path | None) -> ScenarioConfig:
         ) from None
     try:
         data = tomllib.loads(text)
+        return parse_config(data, str(path))
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path} is not valid TOML: {err}") from None
-    return parse_config(data, str(path))
+    except RecursionError:  # tomllib, and pydantic, recurse once per level of nesting
+        raise ConfigError(
+            f"{path}: arrays or inline tables nested too deeply to be read (past Python's "
+            "recursion limit); a scenario TOML needs only a few levels, check the file"
+        ) from None
 
 
 def to_toml(config: ScenarioConfig) -> str:

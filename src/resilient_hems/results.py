@@ -4,15 +4,25 @@ and the folder records what produced it (configuration, package and solver versi
 hash of the inputs) and a SHA-256 of every file it holds, so that only what verifies is
 reused. A destination is checked before the work starts (:func:`prepare_output_dir`,
 :func:`check_output_file`).
+
+A destination that cannot take the results while they are written (the disk is full, the
+quota spent, the file too large, the file system read-only: :data:`WRITE_FAILURES`) ends the
+run with :class:`OutputError` naming the path, the cause and what to do; a rerun after that
+resumes (each file is complete or absent). An input/output error (EIO) is left as it is: it
+is a failing device or a lost network mount, not a full or refused destination, and its
+traceback says where it happened to whoever repairs it.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import platform
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -32,9 +42,65 @@ class OutputError(ValueError):
     """A destination the results cannot be written to; the message says why."""
 
 
+_RESUME = "and rerun the same command to resume"
+WRITE_FAILURES: dict[int, str] = {
+    errno.ENOSPC: f"free space {_RESUME}",
+    errno.EDQUOT: f"free space or raise the quota {_RESUME}",
+    errno.EFBIG: f"raise the file-size limit (ulimit -f) or move the folder to another file "
+                 f"system {_RESUME}",
+    errno.EROFS: f"make the file system writable {_RESUME}, or choose another folder",
+}
+"""The errors (errno) of a destination that cannot take the results, and what to do."""
+
+
+def write_failure(err: OSError, path: Path | str | bytes | None) -> OutputError | None:
+    """``err`` as a one-line OutputError naming ``path`` (or the results, if None) if it is
+    one of :data:`WRITE_FAILURES`, else None: "cannot write PATH: No space left on device
+    (free space and rerun the same command to resume)"."""
+    hint = WRITE_FAILURES.get(err.errno) if isinstance(err.errno, int) else None
+    if hint is None:
+        return None
+    where = ("the results" if path is None else
+             os.fsdecode(path) if isinstance(path, bytes) else str(path))
+    return OutputError(f"cannot write {where}: {os.strerror(err.errno)} ({hint})")
+
+
+@contextmanager
+def writing(path: Path | str) -> Iterator[None]:
+    """Raise a full, over-quota or read-only destination met inside (:func:`write_failure`)
+    as OutputError naming ``path``; any other error as it is."""
+    try:
+        yield
+    except OSError as err:
+        failure = write_failure(err, path)
+        if failure is None:
+            raise
+        raise failure from err
+
+
+def _dangling_link(path: Path) -> str | None:
+    """What is wrong if ``path`` or a folder above it is a symbolic link that leads nowhere
+    (its target is missing, or it loops), else None."""
+    for part in (*reversed(path.parents), path):
+        try:
+            if not part.is_symlink():
+                continue
+            part.stat()
+        except OSError as err:
+            if err.errno not in (errno.ENOENT, errno.ENOTDIR, errno.ELOOP):
+                return None  # not a dangling link: left to the checks that follow
+            why = "which leads back to itself" if err.errno == errno.ELOOP else (
+                "which does not exist")
+            return f"{part} is a symbolic link to {os.readlink(part)}, {why}"
+    return None
+
+
 def prepare_output_dir(path: Path) -> Path:
     """``path`` as an existing, writable folder (created if missing), or OutputError."""
     path = Path(path)
+    dangling = _dangling_link(path)
+    if dangling is not None:
+        raise OutputError(f"--out {path}: {dangling}")
     if path.exists() and not path.is_dir():
         raise OutputError(f"--out {path}: is a file, not a folder; choose another path")
     try:
@@ -51,6 +117,9 @@ def prepare_output_dir(path: Path) -> Path:
 def check_output_file(path: Path) -> Path:
     """``path`` as a file that can be written (its folder is created), or OutputError."""
     path = Path(path)
+    dangling = _dangling_link(path)
+    if dangling is not None:
+        raise OutputError(f"{path}: {dangling}")
     if path.is_dir():
         raise OutputError(f"{path}: is a folder; give a file name")
     try:
@@ -71,20 +140,23 @@ def file_sha256(path: Path) -> str:
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, FILE_MODE)
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename; a
+    destination that cannot take it raises OutputError naming ``path`` (:func:`writing`),
+    and leaves no temporary file behind."""
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        mode = "wb" if isinstance(data, bytes) else "w"
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            os.fchmod(fd, FILE_MODE)
+            with os.fdopen(fd, mode) as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def write_json(path: Path, obj: Any) -> None:

@@ -5,6 +5,7 @@ refuses NaN, infinity, booleans and numeric strings; unreadable files are named.
 from __future__ import annotations
 
 import math
+import os
 import typing
 from typing import Any
 
@@ -210,3 +211,96 @@ def test_the_command_line_names_an_unreadable_file(tmp_path):
     res = runner.invoke(app, ["config", "show", "--config", str(path)])
     assert res.exit_code == 2
     assert "is not UTF-8 text" in res.output and "Traceback" not in res.output
+
+
+# --------------------------------------------------------------------------------------------
+# what --config names: only a regular file, of bounded size and nesting (issue 18)
+# --------------------------------------------------------------------------------------------
+
+
+def _config_error(path, no_hang) -> str:
+    with no_hang(10), pytest.raises(ConfigError) as err:
+        load_config(path)
+    return str(err.value)
+
+
+def test_a_fifo_as_config_is_refused_without_waiting_for_a_writer(tmp_path, no_hang):
+    fifo = tmp_path / "scenario.toml"
+    os.mkfifo(fifo)
+    msg = _config_error(fifo, no_hang)
+    assert msg == (f"cannot read configuration {fifo}: it is a FIFO (named pipe), not a regular "
+                   "file; give the path of a scenario TOML (hems config show writes one)")
+
+
+def test_a_directory_as_config_is_refused(tmp_path, no_hang):
+    # (/dev/zero, which the old reader read until memory ran out, is tested in a child
+    # process with bounded memory: test_hems_ends_on_a_fifo_or_dev_zero_as_config)
+    assert f"{tmp_path}: it is a directory, not a regular file" in _config_error(
+        tmp_path, no_hang)
+
+
+def test_a_config_larger_than_the_limit_is_refused_by_its_size(tmp_path):
+    from resilient_hems.config import MAX_CONFIG_BYTES
+
+    assert MAX_CONFIG_BYTES == 1 << 20
+    assert len(to_toml(ScenarioConfig()).encode()) < MAX_CONFIG_BYTES // 64
+    path = tmp_path / "big.toml"
+    path.write_text("[pv]\nn_panels = 4\n" + "# comment\n" * 200_000)  # 2 MB of comments
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert str(err.value) == (
+        f"cannot read configuration {path}: the file is 1.9 MiB, more than the limit of 1 MiB "
+        "for a scenario TOML (MAX_CONFIG_BYTES; hems config show writes about 8 KB); check "
+        "that it names a scenario TOML")
+    path.write_text("[pv]\nn_panels = 4\n" + "#" * (MAX_CONFIG_BYTES - 30) + "\n")
+    assert load_config(path).pv.n_panels == 4  # just below the limit: read
+
+
+@pytest.mark.parametrize("value", ["[" * 100_000 + "]" * 100_000,
+                                   "{a = " * 20_000 + "1" + "}" * 20_000],
+                         ids=["arrays", "inline_tables"])
+def test_toml_nested_too_deeply_is_one_config_error(tmp_path, value):
+    path = tmp_path / "deep.toml"
+    path.write_text(f"[pv]\nn_panels = {value}\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert str(err.value) == (
+        f"{path}: arrays or inline tables nested too deeply to be read (past Python's "
+        "recursion limit); a scenario TOML needs only a few levels, check the file")
+
+
+def test_toml_nested_within_the_limit_is_a_field_error(tmp_path):
+    path = tmp_path / "deep.toml"
+    path.write_text("[pv]\nn_panels = " + "[" * 300 + "]" * 300 + "\n")
+    with pytest.raises(ConfigError, match=r"pv\.n_panels = \[\[\[.*should be a valid integer"):
+        load_config(path)
+
+
+def test_the_command_line_refuses_deep_nesting_and_a_directory_in_one_line(tmp_path):
+    runner = pytest.importorskip("typer.testing").CliRunner()
+    app = pytest.importorskip("resilient_hems.cli").app
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    for config, needle in ((deep, "nested too deeply"), (tmp_path, "it is a directory")):
+        res = runner.invoke(app, ["simulate", "--config", str(config), "--out",
+                                  str(tmp_path / "o")])
+        assert res.exit_code == 2, res.output
+        assert res.output.count("error:") == 1 and needle in " ".join(res.output.split())
+        assert "Traceback" not in res.output
+        assert res.exception is None or isinstance(res.exception, SystemExit)
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero"])
+def test_hems_ends_on_a_fifo_or_dev_zero_as_config(tmp_path, run_hems, kind):
+    # in a child process: the old reader hung on the FIFO and read /dev/zero until memory ran
+    # out (here: until its 1 GiB of address space did)
+    if kind == "fifo":
+        path = tmp_path / "scenario.toml"
+        os.mkfifo(path)
+    else:
+        path = "/dev/zero"
+    res = run_hems("config", "show", "--config", str(path), timeout=30, max_memory=1 << 30)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert res.stderr.count("error:") == 1 and "Traceback" not in res.stderr
+    kind_text = "a FIFO (named pipe)" if kind == "fifo" else "a character device"
+    assert f"it is {kind_text}, not a regular file" in " ".join(res.stderr.split())

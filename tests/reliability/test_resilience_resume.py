@@ -1,11 +1,16 @@
 """Nothing lost, nothing left behind: a year study killed with SIGKILL at a random moment
 (after some parts are on disk) leaves no worker alive and, rerun with the same command,
-ends with exactly the rows of a study that ran through."""
+ends with exactly the rows of a study that ran through. Interrupted instead (SIGINT, as
+Ctrl-C sends it to the whole process group, or SIGTERM to the group), it ends with one line
+saying how many tasks are stored, exit code 128 + the signal's number, no worker's
+traceback, no leaked semaphore and no process left, and resumes (issue 18, item 7)."""
 
 from __future__ import annotations
 
 import json
+import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -15,6 +20,7 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pyarrow.parquet as pq
+import pytest
 
 from resilient_hems.studies import resilience_results as results
 
@@ -87,3 +93,47 @@ def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path)
     # each task once: what was on disk was skipped, what was not was run once
     assert sum(pq.read_table(p).num_rows for p in parts.glob("part-*.parquet")) == 2 * 31
     assert _summary(resumed) == _summary(straight)
+
+
+INTERRUPTED = [sys.executable, "-m", "resilient_hems.cli", "resilience", "--sizes", "A",
+               "--every-days", "60", "--controllers", "baseline", "--workers", "2",
+               "--batch", "1", "--flush-s", "0.5"]
+"""Seven 7-day baseline windows on two workers, each row on disk within half a second:
+about 20 s a signal."""
+
+LINE = re.compile(r"interrupted: (\d+) of (\d+) tasks stored; rerun the same command to "
+                  r"resume")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_to_the_group_is_one_line_and_the_study_resumes(tmp_path, signum):
+    out = tmp_path / "r"
+    args = [*INTERRUPTED, "--out", str(out)]
+    with open(tmp_path / "stderr", "w+") as err:
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err,
+                                start_new_session=True)
+        parts = out / "windows.parquet"
+        deadline = time.monotonic() + 120
+        while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline:
+            assert proc.poll() is None, "the study ended before it stored a task"
+            time.sleep(0.05)
+        family = psutil.Process(proc.pid).children(recursive=True)
+        os.killpg(proc.pid, signum)
+        rc = proc.wait(timeout=60)
+        err.seek(0)
+        stderr = err.read()
+    assert rc == 128 + signum, stderr
+    assert "Traceback" not in stderr
+    assert "leaked semaphore" not in stderr
+    lines = [line for line in stderr.splitlines() if line.startswith("interrupted:")]
+    assert len(lines) == 1, stderr
+    stored, total = map(int, LINE.fullmatch(lines[0]).groups())
+    assert 1 <= stored <= total == 7
+    deadline = time.monotonic() + 5
+    while _alive(family) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(family)
+
+    again = subprocess.run(args, capture_output=True, text=True, timeout=180, check=False)
+    assert again.returncode == 0, again.stderr
+    assert f"{total - stored} task(s) run, {stored} found done; {total} ok" in again.stdout

@@ -46,6 +46,59 @@ def test_an_output_path_that_cannot_be_a_folder_is_refused_before_the_work(tmp_p
     assert "not a folder" in _text(res)
 
 
+@pytest.mark.parametrize("where", ["out", "parent"])
+def test_a_dangling_symbolic_link_in_the_output_path_is_named(tmp_path, one_day, where):
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "gone")
+    out = link if where == "out" else link / "sub" / "run"
+    res = _simulate(one_day, out)
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert (f"--out {out}: {link} is a symbolic link to {tmp_path / 'gone'}, which does not "
+            "exist") in _text(res)
+    assert "not a folder" not in _text(res)
+
+
+def test_a_symbolic_link_loop_in_the_output_path_is_named(tmp_path, one_day):
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    res = _simulate(one_day, loop / "run")
+    assert res.exit_code == 2
+    assert f"{loop} is a symbolic link to {loop}, which leads back to itself" in _text(res)
+
+
+def test_bench_json_under_a_dangling_symbolic_link_fails_before_the_benchmark(tmp_path):
+    link = tmp_path / "link"
+    link.symlink_to("gone")  # relative: read as written
+    res = runner.invoke(app, ["bench", "--quick", "--cases", "baseline", "--json",
+                              str(link / "bench.json")])
+    assert res.exit_code == 2 and "every solve" not in res.output
+    assert f"{link} is a symbolic link to gone, which does not exist" in _text(res)
+
+
+def test_an_output_folder_through_a_working_symbolic_link_is_used(tmp_path, one_day):
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    res = _simulate(one_day, tmp_path / "link" / "run")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "real" / "run" / "summary.json").exists()
+
+
+def test_the_results_table_is_printed_whole_to_a_pipe(tmp_path, one_day):
+    """A log or a pipe gets every column header on one line (rich cut them to fit 120
+    columns: "secondary not served %" became "secondary" over "not served %")."""
+    from resilient_hems.report.tables import results_rows
+
+    res = runner.invoke(app, ["reproduce", "--config", str(one_day), "--out",
+                              str(tmp_path / "rep"), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    header = next(line for line in res.stdout.splitlines() if " run " in line)
+    cols, _ = results_rows({}, None)
+    assert "secondary not served %" in cols and "paper" not in cols
+    for col in cols:
+        assert col in header, (col, header)
+    assert "…" not in res.stdout
+
+
 def test_bench_json_to_an_unwritable_place_fails_before_the_benchmark(tmp_path):
     blocker = tmp_path / "taken"
     blocker.write_text("x")

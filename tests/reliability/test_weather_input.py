@@ -1,12 +1,15 @@
 """Hostile weather input ends in one WeatherError naming file, column, line or time, the value
 and what to do, never in a traceback or a silent run: irradiance that contradicts the sun at
 the site (shifted timestamps: the sun shining at midnight), text in number columns, times
-that cannot be parsed."""
+that cannot be parsed, a gzip bomb, a FIFO or a directory instead of a file."""
 
 from __future__ import annotations
 
+import gzip
+import os
 import re
 import string
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,9 @@ from resilient_hems.weather import (
     read_weather,
     resample_weather,
 )
+
+# resample_weather says that it resampled (WeatherResampled); these tests call it on purpose
+pytestmark = pytest.mark.filterwarnings("ignore:.*the weather was resampled:UserWarning")
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "weather"
 LAT, LON = 29.65, -82.32  # Gainesville, FL: the bundled files' site
@@ -176,6 +182,24 @@ def test_a_gap_filled_across_the_night_is_named(tmp_path: Path, irma: pd.DataFra
     assert "interpolates irradiance straight across the night" in msg
 
 
+def test_daylight_in_a_row_held_past_the_end_of_a_year_file_is_named(irma: pd.DataFrame) -> None:
+    from resilient_hems.weather.sun import check_sun_rows
+
+    # as read_weather marks rows it holds past a year's end (validation._hold_year_end): the
+    # rows from 2017-09-14T02:00 stand for ones the file lacks, one of them with daylight
+    held_from = pd.Timestamp("2017-09-14T02:00-05:00")
+    df = irma.copy()
+    df.loc[held_from, "ghi"] = 300.0
+    df.attrs["held_from"] = held_from.isoformat()
+    lines = pd.Series(np.arange(len(df)) + 2, index=df.index)[df.index < held_from]
+    with pytest.raises(WeatherError) as exc:
+        check_sun_rows(df, LAT, LON, lines)
+    msg = str(exc.value)
+    assert ("first at 2017-09-14T02:00:00-05:00 (past the file's end, holding its last row): "
+            "300 W/m2") in msg
+    assert "holds the file's last row, which has daylight" in msg
+
+
 def test_the_site_must_be_given_whole_and_valid(irma: pd.DataFrame) -> None:
     with pytest.raises(WeatherError, match="give both for the solar check, or neither"):
         read_weather(BUNDLED_IRMA, latitude_deg=LAT)
@@ -292,3 +316,79 @@ def test_any_psm3_cell_ends_in_success_or_a_weather_error(
         read_weather(path, **SITE)
     except WeatherError as exc:
         assert str(exc).startswith("fuzz_psm3.csv: ")
+
+
+# --------------------------------------------------------------------------------------------
+# bounded reads: only a regular file, its size and its inflated text limited (issue 18)
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_gzip_bomb_is_refused_at_the_limit_without_inflating_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, gzip_bomb
+) -> None:
+    from resilient_hems.weather import reading
+
+    # the mechanism, at a limit of 2 MiB: 32 MiB of text (about 32 KB as gzip) are inflated
+    # only up to it (the old reader inflated it whole, as 1 GiB became 9.6 GB of memory)
+    monkeypatch.setattr(reading, "MAX_WEATHER_BYTES", 2 << 20, raising=False)
+    bomb = gzip_bomb(tmp_path / "bomb.csv.gz", 32)
+    assert bomb.stat().st_size < 256 << 10
+    tracemalloc.start()
+    try:
+        with pytest.raises(WeatherError) as exc:
+            read_weather(bomb)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 << 20, f"{peak / 2**20:.0f} MiB allocated to refuse it"
+    assert str(exc.value) == (
+        "bomb.csv.gz: the file inflates to more than the limit of 2 MiB for a weather file (a "
+        "year at 1-min steps is about 50 MB of text, 7 MB as gzip); give a shorter period or "
+        "a coarser step, or check that this is a weather file.")
+
+
+def test_a_weather_file_larger_than_a_limit_is_refused_by_its_size(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, irma: pd.DataFrame
+) -> None:
+    from resilient_hems.userfiles import fmt_bytes
+    from resilient_hems.weather import reading
+
+    plain, packed = tmp_path / "irma.csv", tmp_path / "irma.csv.gz"
+    irma.to_csv(plain)
+    irma.to_csv(packed)  # pandas compresses by the suffix
+    for path, constant, what in ((plain, "MAX_WEATHER_BYTES", "the file"),
+                                 (packed, "MAX_WEATHER_GZIP_BYTES", "the gzip file")):
+        size = path.stat().st_size
+        monkeypatch.setattr(reading, constant, size // 2)
+        with pytest.raises(WeatherError) as exc:
+            read_weather(path)
+        assert str(exc.value).startswith(
+            f"{path.name}: {what} is {fmt_bytes(size)}, more than the limit of "
+            f"{fmt_bytes(size // 2)} for a weather file (a year at 1-min steps")
+        monkeypatch.undo()
+
+
+def test_the_limits_are_far_above_a_year_at_1_min() -> None:
+    from resilient_hems.weather.reading import (
+        MAX_WEATHER_BYTES,
+        MAX_WEATHER_GZIP_BYTES,
+        bundled_path,
+    )
+
+    # the bundled year with all its 18 columns, at 15 times as many rows
+    gz = bundled_path(BUNDLED_YEAR).read_bytes()
+    year_1min_text, year_1min_gz = 15 * len(gzip.decompress(gz)), 15 * len(gz)
+    assert (MAX_WEATHER_BYTES, MAX_WEATHER_GZIP_BYTES) == (256 << 20, 64 << 20)
+    assert 5 * year_1min_text < MAX_WEATHER_BYTES and 9 * year_1min_gz < MAX_WEATHER_GZIP_BYTES
+
+
+def test_a_fifo_or_a_directory_as_weather_is_refused_without_blocking(
+    tmp_path: Path, no_hang
+) -> None:
+    fifo = tmp_path / "weather.csv"
+    os.mkfifo(fifo)
+    for path, kind in ((fifo, "a FIFO (named pipe)"), (tmp_path, "a directory")):
+        with no_hang(10), pytest.raises(WeatherError) as exc:
+            read_weather(path)
+        assert str(exc.value) == (f"{path.name}: cannot read '{path}': it is {kind}, not a "
+                                  "regular file; give the path of a weather CSV.")

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import math
 import re
+import shutil
+import socket
+import time
 
 import pandas as pd
 import pyarrow as pa
@@ -281,10 +284,10 @@ def _rows(result: res.ResilienceResult) -> pd.DataFrame:
 def test_a_failing_task_is_recorded_and_the_rest_finishes(tmp_path, year, monkeypatch):
     real = res.run_scenario
 
-    def flaky(config, kind, weather=None, **kw):
-        if config.simulation.start.month == 7:  # the window of 2 July
+    def flaky(run, weather=None, **kw):
+        if run.config.simulation.start.month == 7:  # the window of 2 July
             raise RuntimeError("solver exploded")
-        return real(config, kind, weather, **kw)
+        return real(run, weather, **kw)
 
     monkeypatch.setattr(res, "run_scenario", flaky)
     huge = System("huge", 500, 1)  # 500 panels: beyond pv.n_panels' range
@@ -375,3 +378,110 @@ def test_an_arrow_table_keeps_the_types_of_its_columns():
                               {"key": "b", "status": "ok", "error": None, "x": 2.0}])
     assert table.schema.field("error").type == pa.string()
     assert table.schema.field("x").type == pa.float64()
+
+
+# -- a scheduler that cannot be used, a damaged store, an interrupt (issue 18) ----------------
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("address", [f"tcp://127.0.0.1:{_free_port()}", "tcp://:::x",
+                                     "not a url"])
+def test_a_scheduler_that_cannot_be_used_is_one_line_within_seconds(tmp_path, address):
+    t0 = time.monotonic()
+    result = CliRunner().invoke(app, ["resilience", "--out", str(tmp_path / "r"),
+                                      "--sizes", "A", "--every-days", "60",
+                                      "--scheduler", address])
+    elapsed = time.monotonic() - t0
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --scheduler ")
+    assert address in lines[0] or repr(address) in lines[0]
+    assert "Traceback" not in result.output
+    assert elapsed < 10.0
+    assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
+STUDY = ["resilience", "--sizes", "A", "--controllers", "baseline", "--days", "1",
+         "--every-days", "180", "--workers", "0", "--batch", "1"]
+"""Three 1-day baseline windows in this process, one part each."""
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """The study run through once."""
+    out = tmp_path_factory.mktemp("straight")
+    result = CliRunner().invoke(app, [*STUDY, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _stored(folder) -> pd.DataFrame:
+    rows = results.read_windows(folder / "windows.parquet")
+    rows = rows.drop(columns=[c for c in results.WALL_CLOCK_COLUMNS if c in rows])
+    return rows.sort_values("key").reset_index(drop=True)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty", "garbage"])
+def test_a_damaged_part_is_set_aside_and_its_task_computed_again(tmp_path, straight, damage):
+    out = tmp_path / "r"
+    shutil.copytree(straight, out)
+    parts = sorted((out / "windows.parquet").glob("part-*.parquet"))
+    assert len(parts) == 3
+    part = parts[1]
+    data = part.read_bytes()
+    part.write_bytes({"truncated": data[:len(data) // 2], "empty": b"",
+                      "garbage": bytes(range(256)) * 8}[damage])
+    result = CliRunner().invoke(app, [*STUDY, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.output.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1
+    assert part.name in notes[0] and "does not read back" in notes[0]
+    assert f"set aside as {part.name}.damaged, its tasks are computed again" in notes[0]
+    assert "1 task(s) run, 2 found done" in result.output
+    assert (out / "windows.parquet" / f"{part.name}.damaged").exists()
+    pd.testing.assert_frame_equal(_stored(out), _stored(straight))
+    # set aside once: the next run finds everything done and says nothing
+    again = CliRunner().invoke(app, [*STUDY, "--out", str(out)])
+    assert "note:" not in again.output and "0 task(s) run, 3 found done" in again.output
+
+
+def test_a_store_path_that_is_a_file_is_one_line(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    result = CliRunner().invoke(app, [*STUDY, "--out", str(afile)])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        f"error: --out {afile}: is a file, not a folder; choose another path"]
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "windows.parquet").write_text("not a folder")
+    result = CliRunner().invoke(app, [*STUDY, "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        f"error: {tmp_path / 'r' / 'windows.parquet'}: is a file, not the study's results "
+        "folder; move it away or choose another --out"]
+
+
+def test_an_interrupted_study_keeps_what_it_ran_and_says_so(tmp_path, year, monkeypatch):
+    real, calls = res.run_scenario, []
+
+    def interrupted_at_the_third(run, weather=None, **kw):
+        calls.append(run.config.simulation.start)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(run, weather, **kw)
+
+    monkeypatch.setattr(res, "run_scenario", interrupted_at_the_third)
+    spec = res.ResilienceSpec(sizes=(A,), controllers=("baseline",), days=1, every_days=90)
+    engine = res.Engine(workers=0, batch=50, flush_s=3600)
+    with pytest.raises(res.StudyInterrupted) as info:
+        res.run_resilience(spec, tmp_path, engine, weather=year)
+    # the two rows held in memory were written, the interrupted task was not recorded
+    assert (info.value.stored, info.value.total) == (2, 5)
+    assert len(results.read_windows(tmp_path / "windows.parquet")) == 2
+    monkeypatch.setattr(res, "run_scenario", real)
+    again = res.run_resilience(spec, tmp_path, engine, weather=year)
+    assert (again.computed, again.skipped) == (3, 2)

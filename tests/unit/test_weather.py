@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,10 @@ from resilient_hems.weather import (
     resample_weather,
     select_period,
 )
+
+# resample_weather says that it resampled (WeatherResampled): tests that call it on purpose
+# need not hear it; the tests of the warning catch it themselves
+pytestmark = pytest.mark.filterwarnings("ignore:.*the weather was resampled:UserWarning")
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "weather"
 TZ = "-05:00"
@@ -84,16 +89,79 @@ def test_empty_string_and_bundled_name_resolve_to_bundled_files() -> None:
     assert len(read_weather(BUNDLED_IRMA)) == 1152
 
 
-def test_year_file_gap_is_reported() -> None:
+def test_the_year_file_reads_without_fill_its_missing_last_row_held() -> None:
+    # the source lacks 2017-12-31T23:45: not a gap, but a row past the file's end that holds
+    # the last one (the values fill_gaps gives it too), named only when a period uses it
+    df = read_weather(bundled_path(BUNDLED_YEAR))
+    assert len(df) == 35040 and infer_step_s(df) == 900
+    assert df.index[-1] == pd.Timestamp("2017-12-31T23:45:00-05:00")
+    assert df.attrs["filled"] == ""
+    assert df.attrs["held_from"] == "2017-12-31T23:45:00-05:00"
+    assert_allclose(df.iloc[-1].to_numpy(), df.iloc[-2].to_numpy())
+    filled = read_weather(bundled_path(BUNDLED_YEAR), fill_gaps=True)
+    pd.testing.assert_frame_equal(df, filled)
+
+
+def _year_without(tmp_path: Path, drop: slice) -> Path:
+    """The bundled year (15 min) written as a plain CSV without the rows ``drop``."""
+    shipped = read_weather(BUNDLED_YEAR).iloc[:-1]  # without the held 23:45
+    path = tmp_path / "year.csv"
+    shipped.drop(shipped.index[drop]).to_csv(path)
+    return path
+
+
+def test_a_year_file_short_of_more_than_an_hour_at_its_end_is_a_gap(tmp_path: Path) -> None:
+    from resilient_hems.weather.validation import YEAR_END_HOLD_MAX_S
+
+    assert YEAR_END_HOLD_MAX_S == 3600
+    hour = read_weather(_year_without(tmp_path, slice(-3, None)))  # 23:45 and 3 before: 1 h
+    assert hour.attrs["held_from"] == "2017-12-31T23:00:00-05:00" and len(hour) == 35040
     with pytest.raises(WeatherError) as exc:
-        read_weather(bundled_path(BUNDLED_YEAR))
+        read_weather(_year_without(tmp_path, slice(-4, None)))
     msg = str(exc.value)
-    assert BUNDLED_YEAR in msg
-    assert "gap" in msg
-    assert "2017-12-31T23:45:00-05:00" in msg  # the missing row
-    assert "1 missing row" in msg
-    assert "900 s" in msg
-    assert "fill_gaps=True" in msg and "--fill" in msg
+    assert "5 missing row(s) in 1 gap(s)" in msg and "at the end of year 2017" in msg
+    assert "--fill" in msg
+
+
+def test_rows_missing_at_the_start_of_a_year_file_are_still_a_gap(tmp_path: Path) -> None:
+    with pytest.raises(WeatherError, match=r"1 missing row at 2017-01-01T00:00:00-05:00 at the "
+                       r"start of year 2017"):
+        read_weather(_year_without(tmp_path, slice(0, 1)))
+
+
+def test_a_gap_inside_the_year_is_refused_without_fill(tmp_path: Path) -> None:
+    path = _year_without(tmp_path, slice(15_000, 15_002))  # 2017-06-06T06:00 and 06:15
+    with pytest.raises(WeatherError) as exc:
+        read_weather(path)
+    assert "2 missing rows from 2017-06-06T06:00:00-05:00 to 2017-06-06T06:15:00-05:00" in str(
+        exc.value)
+    assert len(read_weather(path, fill_gaps=True)) == 35040
+
+
+def test_only_a_period_that_uses_the_held_rows_is_told() -> None:
+    year = read_weather(BUNDLED_YEAR)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        june = select_period(year, pd.Timestamp(f"2017-06-11T00:00{TZ}"), 96, 900)
+        dec = select_period(year, pd.Timestamp(f"2017-12-31T00:00{TZ}"), 95, 900)
+    assert "padded" not in june.attrs and "padded" not in dec.attrs
+    with pytest.warns(WeatherPadding) as caught:
+        day = select_period(year, pd.Timestamp(f"2017-12-31T00:00{TZ}"), 96, 900)
+    (msg,) = [str(w.message) for w in caught]
+    assert msg == (
+        f"{BUNDLED_YEAR}: 1 step(s) of the period, from 2017-12-31T23:45:00-05:00, use rows past "
+        "the file's end: the file ends at 2017-12-31T23:45:00-05:00, 1 row(s) short of the end "
+        "of year 2017; those rows hold its last row (2017-12-31T23:30:00-05:00)")
+    assert "1 step(s) use rows past the file's end" in day.attrs["padded"]
+    assert_allclose(day.iloc[-1].to_numpy(), day.iloc[-2].to_numpy())
+
+
+def test_the_held_rows_are_told_at_the_simulation_step_too() -> None:
+    ten = resample_weather(read_weather(BUNDLED_YEAR), 600)
+    assert ten.index[-1] == pd.Timestamp(f"2017-12-31T23:50{TZ}")  # the year whole at 10 min
+    with pytest.warns(WeatherPadding, match=r"2 step\(s\) of the period, from "
+                      r"2017-12-31T23:40:00-05:00, use rows past the file's end"):
+        select_period(ten, pd.Timestamp(f"2017-12-31T00:00{TZ}"), 144, 600)
 
 
 def test_year_file_filled() -> None:
@@ -435,6 +503,35 @@ def test_resample_15_to_10_min_by_hand() -> None:
     assert out["temp_air"].tolist() == [20.0, 20.5, 21.0, 22.0]
     assert infer_step_s(out) == 600
     assert "time-weighted mean" in out.attrs["resampled"]
+
+
+@pytest.mark.parametrize(("step_min", "step_s", "how"), [
+    (30, 600, "from 1800 s (30 min) to 600 s (10 min) by the time-weighted mean of each step "
+              "(each value repeated over 3 steps)"),
+    (10, 1800, "from 600 s (10 min) to 1800 s (30 min) by the time-weighted mean of each step "
+               "(each step the mean of 3 rows)"),
+    (15, 600, "from 900 s (15 min) to 600 s (10 min) by the time-weighted mean of each step "
+              "(the rows held over 300 s (5 min), then averaged 2 at a time)"),
+], ids=["30_to_10_min", "10_to_30_min", "15_to_10_min"])
+def test_resampling_says_from_which_step_to_which_and_how(
+    step_min: int, step_s: int, how: str
+) -> None:
+    from resilient_hems.weather import WeatherResampled
+
+    src = _frame(step_min, [100.0 * k for k in range(12)])
+    src.attrs["source"] = "w.csv"
+    with pytest.warns(WeatherResampled) as caught:
+        out = resample_weather(src, step_s)
+    assert [str(w.message) for w in caught] == [f"w.csv: the weather was resampled {how}"]
+    assert out.attrs["resampled"] == how
+
+
+def test_weather_on_the_step_already_is_copied_without_a_word() -> None:
+    df = read_weather()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = resample_weather(df, 600)
+    pd.testing.assert_frame_equal(out, df)
 
 
 def test_resampling_the_bundled_year_to_10_min_keeps_every_days_irradiation() -> None:

@@ -1,6 +1,6 @@
 """What every ``hems`` command shares: one-line user errors (exit code 2, never a
-traceback), warnings shown as one line, progress bars, the consoles and the --config
-option."""
+traceback; a full, over-quota or read-only disk is one too), warnings shown as one line,
+progress bars, the consoles and the --config option."""
 
 from __future__ import annotations
 
@@ -18,9 +18,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from resilient_hems.config import ConfigError
 
-# a pipe or CI log gets 80 columns by default, too narrow for the results table
-out_console = Console(width=max(Console().width, 120))
-err_console = Console(stderr=True)
+PIPE_WIDTH = 10_000
+"""Columns of standard output when it is not a terminal: a pipe or a log would get 80 by
+default, and rich would wrap or cut a table's headers to fit ("seconda…"); no table is this
+wide, so each is printed whole, one row a line."""
+
+# in a terminal rich fits both to its width; in a pipe or a log a table is printed whole and
+# a message (error:, warning:, note:) stays on one line, its path unbroken
+out_console = Console() if Console().is_terminal else Console(width=PIPE_WIDTH)
+err_console = Console(stderr=True, soft_wrap=not Console(stderr=True).is_terminal)
 
 
 class UserError(Exception):
@@ -28,9 +34,13 @@ class UserError(Exception):
 
 
 @contextmanager
-def user_errors() -> Iterator[None]:
-    from resilient_hems.control.mpc.dpaot import KernelBuildError
-    from resilient_hems.results import OutputError
+def user_errors(out: Path | None = None) -> Iterator[None]:
+    """Report a user's mistake, or a destination that cannot take the results (disk full,
+    over quota, file too large, read-only: ``results.WRITE_FAILURES``, wherever it is met,
+    named by the file it carries, else by ``out``: the command's results folder), in one
+    line with exit code 2."""
+    from resilient_hems.native import KernelBuildError
+    from resilient_hems.results import OutputError, write_failure
     from resilient_hems.weather import WeatherError
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
@@ -41,6 +51,12 @@ def user_errors() -> Iterator[None]:
         yield
     except (ConfigError, WeatherError, OutputError, UserError, KernelBuildError) as err:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+        raise typer.Exit(2) from None
+    except OSError as err:
+        failure = write_failure(err, out if err.filename is None else err.filename)
+        if failure is None:
+            raise
+        err_console.print(f"[bold red]error:[/] {failure}", highlight=False)
         raise typer.Exit(2) from None
     finally:
         warnings.showwarning = shown

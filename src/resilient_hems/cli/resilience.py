@@ -1,11 +1,22 @@
 """``hems resilience``: every outage start in a year, for a grid of sizes and controllers,
-and the cheapest size meeting a target (``studies.resilience``)."""
+and the cheapest size meeting a target (``studies.resilience``).
+
+Interrupted by SIGINT (Ctrl-C, to the process or its whole group) or SIGTERM, the command
+writes the rows it holds, closes its cluster, prints one line, "interrupted: N of M tasks
+stored; rerun the same command to resume", and exits with the shell's code for the signal,
+128 + its number: 130 for SIGINT, 143 for SIGTERM (a further signal while it closes is
+ignored: closing takes a few seconds)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import re
+import signal
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -26,6 +37,7 @@ from resilient_hems.cli.common import (
     UserError,
     err_console,
     log_progress,
+    note,
     out_console,
     user_errors,
 )
@@ -139,7 +151,53 @@ def print_summary(summary: dict[str, Any]) -> None:
                           f"${answer['cost_saved_more_than_usd']:.0f}")
 
 
+@contextmanager
+def interrupts() -> Iterator[Callable[[], int]]:
+    """SIGINT and SIGTERM as a KeyboardInterrupt in the main thread (the first one; those
+    after it are ignored, so that closing is not cut short); yields a function giving the
+    signal's number (SIGINT if none was seen). The handlers before are restored after."""
+    seen = {"signum": signal.SIGINT.value}
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: seen["signum"]
+        return
+
+    def handle(signum: int, _frame: object) -> None:
+        seen["signum"] = signum
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    before = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: seen["signum"]
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+
+
+def interruptible(command: Callable[..., None]) -> Callable[..., None]:
+    """``command`` ending on SIGINT or SIGTERM with one line, "interrupted: N of M tasks
+    stored; rerun the same command to resume" (from ``StudyInterrupted``), and exit code
+    128 + the signal's number."""
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> None:
+        with interrupts() as signum:
+            try:
+                command(*args, **kwargs)
+            except KeyboardInterrupt as err:
+                total, stored = getattr(err, "total", None), getattr(err, "stored", None)
+                done = ("before the study's tasks were listed" if total is None else
+                        f"{stored} of {total} tasks stored")
+                err_console.print(f"[bold yellow]interrupted:[/] {done}; rerun the same "
+                                  "command to resume", highlight=False)
+                raise typer.Exit(128 + signum()) from None
+
+    return run
+
+
 @app.command("resilience")
+@interruptible
 def resilience(
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/resilience"),
     days: Annotated[float, typer.Option(min=0.01, max=366, help="outage length [d]")] = 7.0,
@@ -156,7 +214,8 @@ def resilience(
     workers: Annotated[int, typer.Option(
         min=0, help="local worker processes (0: run in this process)")] = os.cpu_count() or 1,
     scheduler: Annotated[str | None, typer.Option(
-        help="address of an existing Dask scheduler, used as it is")] = None,
+        help="address of an existing Dask scheduler (tcp://HOST:PORT), used as it is; one "
+             "that does not answer within 5 s is an error")] = None,
     cheapest: Annotated[str | None, typer.Option(
         help='target, e.g. "fridge_ok>=0.95" (fridge_ok, fridge_ok_tol, food_ok_usda, '
              "food_ok_cdc: shares in [0, 1])")] = None,
@@ -169,17 +228,19 @@ def resilience(
     config: ConfigOpt = None,
 ) -> None:
     """Outages starting at every (k-th) day of the year for a grid of sizes: the share of
-    windows each size rides through, and the cheapest size meeting a target."""
+    windows each size rides through, and the cheapest size meeting a target. Interrupted
+    (SIGINT, SIGTERM), it keeps what is done and exits with 130 or 143; rerun the same
+    command to resume."""
     from resilient_hems.control.factory import VARIANTS
     from resilient_hems.studies.resilience import (
         Engine,
         ResilienceSpec,
+        SchedulerError,
         run_resilience,
-        sized_config,
     )
     from resilient_hems.studies.resilience_results import StudyLocked, TargetError, parse_target
 
-    with user_errors():
+    with user_errors(out):
         names = tuple(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip()))
         bad = [c for c in names if c not in VARIANTS]
         if bad or not names:
@@ -197,7 +258,7 @@ def resilience(
         grid = parse_sizes(sizes, panels, strings)
         base = load_config(config)
         for size in grid:  # one message now rather than a failed task per window
-            sized_config(base, size)
+            size.apply(base)
         spec = ResilienceSpec(base, grid, names, days, every_days, tolerance_h)
         engine = Engine(workers, scheduler, batch, flush_s, retry_errors)
         t0 = time.perf_counter()
@@ -220,8 +281,8 @@ def resilience(
 
             try:
                 result = run_resilience(spec, out, engine, progress, target=target,
-                                        target_controller=controller)
-            except StudyLocked as err:
+                                        target_controller=controller, notes=note)
+            except (StudyLocked, SchedulerError) as err:
                 raise UserError(str(err)) from None
         print_summary(result.summary)
         study = result.summary["study"]

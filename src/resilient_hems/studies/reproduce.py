@@ -7,7 +7,9 @@ MPC: priority weights, the inverter and battery losses in the controller model) 
 ``mpc_paper`` (the paper's formulation exactly: its weights and its lossless model), each
 through :func:`~resilient_hems.studies.scenario.run_scenario`. Each run's time series is
 written as soon as it finishes, so an interrupted reproduction keeps what it computed,
-and a rerun into the same folder reuses finished runs whose configuration matches.
+and a rerun into the same folder reuses finished runs whose configuration matches; a
+disk that fills up ends the run with one message naming the file (``results.OutputError``),
+and the same command resumes once there is space.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
-from resilient_hems.control.factory import REPRODUCTION, variant_config
+from resilient_hems.control.factory import REPRODUCTION, resolve
 from resilient_hems.exogenous import Exogenous, build_exogenous
 from resilient_hems.report.tables import markdown, results_rows
 from resilient_hems.results import (
@@ -32,6 +34,7 @@ from resilient_hems.results import (
     write_json,
     write_run_header,
     write_timeseries,
+    writing,
 )
 from resilient_hems.sim.loop import Progress
 from resilient_hems.studies.scenario import run_scenario
@@ -66,7 +69,8 @@ def run_variant(
 ) -> tuple[dict[str, Any], str]:
     """Run one variant (or reuse its finished result in ``out``); its metrics and a note
     of what was done ("computed", "reused", or why a stored result was recomputed)."""
-    vcfg = variant_config(cfg, variant)
+    run = resolve(cfg, variant)
+    vcfg = run.config
     note = "computed"
     if out is not None:
         stored, note = _stored(out, variant, to_toml(vcfg))
@@ -74,8 +78,8 @@ def run_variant(
             if progress is not None:
                 progress(exo.n_steps, exo.n_steps)
             return stored, note
-    run = run_scenario(cfg, variant, exogenous=exo, progress=progress)
-    ts, metrics, sim = run.timeseries, run.metrics, vcfg.simulation
+    result = run_scenario(run, exogenous=exo, progress=progress)
+    ts, metrics, sim = result.timeseries, result.metrics, vcfg.simulation
     if is_paper_week(cfg):
         metrics["fridge_violation_h_per_day_over_8_days"] = (
             metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
@@ -164,7 +168,8 @@ def reproduce(
     summary: dict[str, Any] = {**runs, "paper": PAPER_TABLE}
     from resilient_hems.report.figures import reproduction_figures
 
-    reproduction_figures(out, cfg, exo, list(variants))
+    with writing(out):  # matplotlib's errors name no file
+        reproduction_figures(out, cfg, exo, list(variants))
     write_atomic(out / "table.md",
                  markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(cfg) else None)))
     # last of the results: a folder with a summary has its table and figures too

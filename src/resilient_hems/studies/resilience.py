@@ -14,11 +14,18 @@ ends with the same rows. A task that raises is recorded (status ``error``, the e
 type, text and place) and the study goes on.
 
 The engine is Dask distributed: a ``LocalCluster`` of ``workers`` single-threaded worker
-processes started by the study (or an existing cluster, ``scheduler``, used as it is), or,
-with ``workers = 0``, the same tasks one after another in this process. The local
-cluster's workers are children of this process: Dask ends them through a pipe watched by a
-Python thread, which cannot run while a task holds the GIL, so each worker also asks the
-kernel to kill it when this process dies (``dask_setup`` below, ``studies.workers``).
+processes started by the study (or an existing cluster, ``scheduler``, used as it is: it is
+connected to first, and one that does not answer within ``connect_timeout_s`` is a
+:class:`SchedulerError` naming the address), or, with ``workers = 0``, the same tasks one
+after another in this process. The local cluster's workers are children of this process:
+Dask ends them through a pipe watched by a Python thread, which cannot run while a task
+holds the GIL, so each worker also asks the kernel to kill it when this process dies
+(``dask_setup`` below, ``studies.workers``).
+
+Interrupted (KeyboardInterrupt: Ctrl-C, or what the command makes of SIGTERM), the study
+writes the rows it holds, closes its cluster and raises :class:`StudyInterrupted` saying how
+many of its tasks are on disk. The local workers ignore SIGINT once started (a Ctrl-C
+reaches the whole process group): they end with the cluster, and print nothing.
 """
 
 from __future__ import annotations
@@ -27,12 +34,14 @@ import hashlib
 import json
 import logging
 import os
+import signal
 import socket
+import threading
 import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib.metadata import version
@@ -42,14 +51,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from resilient_hems.config import ConfigError, ScenarioConfig, parse_config, to_toml
-from resilient_hems.control.factory import VARIANTS
-from resilient_hems.results import write_json
+from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
+from resilient_hems.control.factory import VARIANTS, resolve
+from resilient_hems.results import prepare_output_dir, write_json
 from resilient_hems.studies.resilience_results import (
     Target,
     WindowStore,
     cheapest_answer,
     month_table,
+    one_line,
+    read_windows,
     size_table,
 )
 from resilient_hems.studies.scenario import run_scenario
@@ -71,11 +82,26 @@ PACKAGE_VERSION = version("resilient-hems")
 Progress = Callable[[int, int], None]
 """Called with (tasks done, tasks in the study), skipped ones included."""
 
+Notes = Callable[[str], None]
+"""Told, in one line, what the study did besides computing (a damaged part set aside)."""
+
 
 INFRASTRUCTURE_ERRORS = frozenset({"KilledWorker", "CancelledError", "CommClosedError",
                                    "FutureCancelledError"})
 """Failures of the cluster rather than of the task: retried when the study is rerun."""
 
+
+class SchedulerError(RuntimeError):
+    """The Dask scheduler given cannot be used: not an address, or nothing answers there."""
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """The study was interrupted: ``stored`` of its ``total`` tasks are on disk (None: it
+    was interrupted before its tasks were listed); the rest run when it is rerun."""
+
+    def __init__(self, stored: int | None, total: int | None):
+        super().__init__(stored, total)
+        self.stored, self.total = stored, total
 
 
 @dataclass(frozen=True)
@@ -107,13 +133,15 @@ class ResilienceSpec:
 class Engine:
     """How tasks run: ``workers`` local worker processes (0: in this process), or an
     existing cluster at ``scheduler``; rows go to disk in parts of at most ``batch`` rows, at
-    least every ``flush_s`` seconds [s]; ``retry_errors`` reruns tasks recorded as failed."""
+    least every ``flush_s`` seconds [s]; ``retry_errors`` reruns tasks recorded as failed;
+    a scheduler that does not answer within ``connect_timeout_s`` [s] is an error."""
 
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     scheduler: str | None = None
     batch: int = 50
     flush_s: float = 5.0
     retry_errors: bool = False
+    connect_timeout_s: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -154,15 +182,21 @@ class ResilienceResult:
 def dask_setup(worker: object) -> None:
     """Dask preload hook, run in each local worker process as it starts: the worker dies
     with the study even while a task holds the GIL (measured: Dask's own pipe-watching
-    thread leaves such a worker running after ``kill -9`` of the study)."""
+    thread leaves such a worker running after ``kill -9`` of the study), and ignores SIGINT:
+    a Ctrl-C reaches the whole process group, and a worker that took it would print a
+    traceback; the study closes the cluster, which ends the workers."""
     die_with_parent()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def study_base(cfg: ScenarioConfig) -> ScenarioConfig:
-    """``cfg`` on the bundled year (gap-filled) unless it names its own weather file."""
+    """``cfg`` on the bundled year unless it names its own weather file (the year's missing
+    last 15 minutes are held from its last row, with a warning where a window uses them:
+    ``weather.validation``; gaps are filled only if the scenario asks)."""
     if cfg.weather.path:
         return cfg
-    return cfg.updated(weather={"path": BUNDLED_YEAR, "fill_gaps": True})
+    return cfg.updated(weather={"path": BUNDLED_YEAR})
 
 
 def load_weather(cfg: ScenarioConfig) -> pd.DataFrame:
@@ -205,25 +239,16 @@ def task_key(scenario_toml: str, controller: str, weather_digest: str) -> str:
     return hashlib.sha256(material.encode()).hexdigest()[:32]
 
 
-def sized_config(base: ScenarioConfig, size: System) -> ScenarioConfig:
-    """``base`` with ``size``'s PV and battery (``System.apply``), or a ConfigError naming
-    the size, the field, the value and the rule."""
-    data = base.model_dump()
-    for section, fields in size.overrides().items():
-        data[section] = {**data[section], **fields}
-    return parse_config(data, f"size {size.name} ({size.panels} panels, {size.strings} "
-                              "battery strings)")
-
-
 def make_tasks(spec: ResilienceSpec, base: ScenarioConfig, weather: pd.DataFrame,
                weather_digest: str) -> list[WindowTask]:
     """Every (size, controller, window) of the study, in that order. A size whose scenario
-    fails validation gives tasks with ``config=None`` (recorded as errors, not run)."""
+    fails validation gives tasks with ``config=None`` (recorded as errors, not run); each
+    size is put on ``base`` by :meth:`System.apply`, as in ``hems sizing``."""
     tasks = []
     span = pd.Timedelta(days=spec.days)
     for size in spec.sizes:
         try:
-            sized: ScenarioConfig | None = sized_config(base, size)
+            sized: ScenarioConfig | None = size.apply(base)
             invalid = ""
         except ConfigError as err:
             sized, invalid = None, str(err)
@@ -253,7 +278,7 @@ def run_window(task: WindowTask, weather: pd.DataFrame) -> dict[str, Any]:
             raise ConfigError(task.invalid)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            result = run_scenario(task.config, task.controller, weather)
+            result = run_scenario(resolve(task.config, task.controller), weather)
         kept = [w for w in caught if issubclass(w.category, UserWarning)]
         row["weather_padded"] = any(issubclass(w.category, WeatherPadding) for w in kept)
         row["warnings"] = "; ".join(dict.fromkeys(str(w.message) for w in kept)) or None
@@ -284,55 +309,153 @@ def _done_keys(rows: pd.DataFrame, retry_errors: bool) -> set[str]:
     return set(rows.loc[~retry, "key"])
 
 
-@contextmanager
-def _client(engine: Engine) -> Iterator[Client]:
-    import dask
-    from distributed import Client, LocalCluster
+def connect(address: str, timeout_s: float = 5.0) -> Client:
+    """A client of the existing scheduler at ``address``, or a :class:`SchedulerError`
+    naming it: not an address, or nothing answers there within ``timeout_s`` [s]."""
+    from distributed import Client
+    from distributed.comm.addressing import get_address_host_port, parse_address
 
-    if engine.scheduler:
-        # closing a client of someone else's cluster leaves the cluster as it was
-        with Client(engine.scheduler) as client:
-            yield client
-        return
+    try:
+        # checked here: a client given a malformed address hangs on at exit (Client.__del__)
+        if parse_address(address)[0] in ("tcp", "tls", "ws", "wss"):
+            get_address_host_port(address)
+        return Client(address, timeout=timeout_s, set_as_default=False)
+    except ValueError as err:
+        raise SchedulerError(f"--scheduler {address!r} is not a Dask scheduler address "
+                             f"({err}); write it as tcp://HOST:PORT") from None
+    except (OSError, TimeoutError) as err:
+        reason = "" if "Timed out" in str(err) else f" ({one_line(str(err))})"
+        raise SchedulerError(f"--scheduler {address}: no Dask scheduler answers there within "
+                             f"{timeout_s:g} s{reason}; start one (dask scheduler) or check "
+                             "the address") from None
+
+
+def _new_cluster(engine: Engine) -> Any:
+    import dask
+    from distributed import LocalCluster
+
     # spawn: a worker inherits no pipe end of its siblings, so each one's "parent alive"
     # pipe closes when this process dies (fork would keep them open in the siblings)
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
-        cluster = LocalCluster(
+        return LocalCluster(
             n_workers=engine.workers, threads_per_worker=1, processes=True,
-            dashboard_address=None, silence_logs=logging.ERROR, preload=[__name__],
+            # CRITICAL: a worker whose scheduler closes first as the study ends on a
+            # Ctrl-C logs its failed heartbeat as an ERROR with a traceback (seen on a
+            # loaded machine); a task's own failure comes back through its future and is
+            # stored as an error row, so nothing the user needs is silenced
+            dashboard_address=None, silence_logs=logging.CRITICAL, preload=[__name__],
+            # the scheduler's HTTP endpoint on a free local port: 8787 may be taken
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
         )
-    with cluster, Client(cluster) as client:
+
+
+def _spawned_children() -> set[int]:
+    """The processes this one has started with multiprocessing's spawn, once they run it."""
+    import psutil
+
+    pids = set()
+    for child in psutil.Process().children():
+        try:
+            if "--multiprocessing-fork" in child.cmdline():
+                pids.add(child.pid)
+        except psutil.Error:
+            pass
+    return pids
+
+
+@contextmanager
+def _local_cluster(engine: Engine) -> Iterator[Any]:
+    """The study's own cluster, started so that a Ctrl-C, which reaches the whole process
+    group, does not end a worker with a traceback: the workers are started with SIGINT
+    ignored (a disposition they keep through exec, so Python installs no handler; the
+    preload ignores it in one the nanny restarts) and end when the cluster closes. So this
+    process ignores SIGINT too until its workers run (about a second: a Ctrl-C then is not
+    seen, the next one is); a SIGTERM, or a SIGINT after that second, while the cluster
+    completes its start is held back and delivered once it has (an interrupt in the middle
+    of the start would leave the cluster half made)."""
+    if threading.current_thread() is not threading.main_thread():
+        with _new_cluster(engine) as cluster:
+            yield cluster
+        return
+    held: list[int] = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    before = {s: h for s, h in before.items() if h is not None}  # None: not set from Python
+    started: dict[str, Any] = {}
+
+    def start() -> None:
+        try:
+            started["cluster"] = _new_cluster(engine)
+        except BaseException as err:
+            started["error"] = err
+
+    def hold(signum: int, _frame: object) -> None:
+        held.append(signum)
+
+    def restore() -> None:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        for signum in dict.fromkeys(held):  # now to the handler before
+            signal.raise_signal(signum)
+
+    known = _spawned_children()
+    starter = threading.Thread(target=start, name="start the study's cluster", daemon=True)
+    signal.signal(signal.SIGTERM, hold)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    starter.start()
+    deadline = time.monotonic() + 60.0
+    while (starter.is_alive() and time.monotonic() < deadline
+           and len(_spawned_children() - known) < engine.workers):
+        time.sleep(0.01)
+    signal.signal(signal.SIGINT, hold)
+    starter.join()
+    if "error" in started:
+        restore()
+        raise started["error"]
+    with started["cluster"] as cluster:
+        restore()
+        yield cluster
+
+
+@contextmanager
+def _client(engine: Engine) -> Iterator[Client]:
+    from distributed import Client
+
+    if engine.scheduler:
+        # closing a client of someone else's cluster leaves the cluster as it was
+        with connect(engine.scheduler, engine.connect_timeout_s) as client:
+            yield client
+        return
+    with _local_cluster(engine) as cluster, Client(cluster) as client:
         yield client
 
 
-def _run_cluster(tasks: Sequence[WindowTask], weather: pd.DataFrame, engine: Engine,
+def _run_cluster(tasks: Sequence[WindowTask], weather: pd.DataFrame, client: Client,
                  store: WindowStore, tick: Callable[[], None]) -> None:
     from distributed import as_completed
 
     by_key = {f"resilience-{t.key}": t for t in tasks}
-    with _client(engine) as client:
-        # one copy per worker instead of one per task: the year is 7.5 MB at 10 min
-        shared = client.scatter(weather, broadcast=True, hash=False)
-        # the MPC's windows first: long tasks early keep both workers busy to the end
-        futures = [client.submit(run_window, t, shared, key=k,
-                                 priority=0 if VARIANTS[t.controller].kind == "baseline" else 1)
-                   for k, t in by_key.items()]
-        pending = as_completed(futures, with_results=True, raise_errors=False)
-        del futures  # results are dropped by the cluster as soon as they are taken
-        while not pending.is_empty():
-            if not pending.has_ready():
-                time.sleep(0.05)
-                store.flush_if_due()
-                continue
-            for future, result in pending.next_batch(block=False):
-                if isinstance(result, dict):
-                    store.add(result)
-                else:  # the cluster lost the task: a worker died, it was cancelled
-                    err = result[1] if future.status == "error" else RuntimeError(
-                        f"task {future.status}")
-                    store.add({**by_key[future.key].meta(), **_error_fields(err)})
-                tick()
+    # one copy per worker instead of one per task: the year is 7.5 MB at 10 min
+    shared = client.scatter(weather, broadcast=True, hash=False)
+    # the MPC's windows first: long tasks early keep both workers busy to the end
+    futures = [client.submit(run_window, t, shared, key=k,
+                             priority=0 if VARIANTS[t.controller].kind == "baseline" else 1)
+               for k, t in by_key.items()]
+    pending = as_completed(futures, with_results=True, raise_errors=False)
+    del futures  # results are dropped by the cluster as soon as they are taken
+    while not pending.is_empty():
+        if not pending.has_ready():
+            time.sleep(0.05)
             store.flush_if_due()
+            continue
+        for future, result in pending.next_batch(block=False):
+            if isinstance(result, dict):
+                store.add(result)
+            else:  # the cluster lost the task: a worker died, it was cancelled
+                err = result[1] if future.status == "error" else RuntimeError(
+                    f"task {future.status}")
+                store.add({**by_key[future.key].meta(), **_error_fields(err)})
+            tick()
+        store.flush_if_due()
 
 
 def run_resilience(
@@ -344,56 +467,75 @@ def run_resilience(
     weather: pd.DataFrame | None = None,
     target: Target | None = None,
     target_controller: str = "mpc",
+    notes: Notes | None = None,
 ) -> ResilienceResult:
     """Run (or finish) the study into ``out``: ``windows.parquet``, ``summary.json`` (the
     per-size table, the month table, and with ``target`` the cheapest sizes) and the
-    figures. ``weather`` replaces the scenario's (already on the simulation step)."""
+    figures. ``weather`` replaces the scenario's (already on the simulation step);
+    ``notes`` is told of damaged parts set aside (``WindowStore``). Raises OutputError for
+    an ``out`` that cannot be a folder, :class:`SchedulerError` for a scheduler that cannot
+    be used (before anything is read), :class:`StudyInterrupted` on a KeyboardInterrupt."""
     engine = engine or Engine()
     t0 = time.perf_counter()
-    base = study_base(spec.base)
-    weather = load_weather(base) if weather is None else weather
-    tasks = make_tasks(spec, base, weather, weather_sha256(weather))
-    keys = {t.key for t in tasks}
-    out.mkdir(parents=True, exist_ok=True)
-    with WindowStore(out / "windows.parquet", engine.batch, engine.flush_s) as store:
-        done = _done_keys(store.read(), engine.retry_errors)
-        todo = [t for t in tasks if t.key not in done]
-        finished = len(tasks) - len(todo)
+    keys: set[str] | None = None
+    try:
+        with ExitStack() as stack:
+            # an existing scheduler first: a wrong address is said before anything is done
+            client = stack.enter_context(_client(engine)) if engine.scheduler else None
+            prepare_output_dir(out)
+            with WindowStore(out / "windows.parquet", engine.batch, engine.flush_s,
+                             notes) as store:
+                base = study_base(spec.base)
+                weather = load_weather(base) if weather is None else weather
+                tasks = make_tasks(spec, base, weather, weather_sha256(weather))
+                keys = {t.key for t in tasks}
+                done = _done_keys(store.read(), engine.retry_errors)
+                todo = [t for t in tasks if t.key not in done]
+                finished = len(tasks) - len(todo)
 
-        def tick() -> None:
-            nonlocal finished
-            finished += 1
-            if progress is not None:
-                progress(finished, len(tasks))
+                def tick() -> None:
+                    nonlocal finished
+                    finished += 1
+                    if progress is not None:
+                        progress(finished, len(tasks))
 
-        if progress is not None:
-            progress(finished, len(tasks))
-        runnable = [t for t in todo if t.config is not None]
-        for t in todo:
-            if t.config is None:  # no process needed to know it fails
-                store.add(run_window(t, weather))
-                tick()
-        if runnable and engine.workers == 0 and not engine.scheduler:
-            for t in runnable:
-                store.add(run_window(t, weather))
-                tick()
-                store.flush_if_due()
-        elif runnable:
-            _run_cluster(runnable, weather, engine, store, tick)
-        store.flush()
-        rows = store.read()
-    rows = rows[rows["key"].isin(keys)].reset_index(drop=True)
-    summary = _summary(spec, base, rows, len(tasks), len(todo), time.perf_counter() - t0,
-                       weather)
-    if target is not None:
-        summary["cheapest"] = cheapest_answer(summary["sizes"], target, target_controller,
-                                              spec.controllers)
-    write_json(out / "summary.json", summary)
-    from resilient_hems.report.resilience_figures import resilience_figures
+                if progress is not None:
+                    progress(finished, len(tasks))
+                runnable = [t for t in todo if t.config is not None]
+                for t in todo:
+                    if t.config is None:  # no process needed to know it fails
+                        store.add(run_window(t, weather))
+                        tick()
+                if runnable and engine.workers == 0 and not engine.scheduler:
+                    for t in runnable:
+                        store.add(run_window(t, weather))
+                        tick()
+                        store.flush_if_due()
+                elif runnable:
+                    if client is None:
+                        client = stack.enter_context(_client(engine))
+                    _run_cluster(runnable, weather, client, store, tick)
+                store.flush()
+                rows = store.read()
+        rows = rows[rows["key"].isin(keys)].reset_index(drop=True)
+        summary = _summary(spec, base, rows, len(tasks), len(todo), time.perf_counter() - t0,
+                           weather)
+        if target is not None:
+            summary["cheapest"] = cheapest_answer(summary["sizes"], target,
+                                                  target_controller, spec.controllers)
+        write_json(out / "summary.json", summary)
+        from resilient_hems.report.resilience_figures import resilience_figures
 
-    by_cost = sorted(spec.sizes, key=lambda s: (s.cost_usd, s.name))
-    resilience_figures(out, summary["sizes"], summary["by_month"], [s.name for s in by_cost],
-                       list(spec.controllers))
+        by_cost = sorted(spec.sizes, key=lambda s: (s.cost_usd, s.name))
+        resilience_figures(out, summary["sizes"], summary["by_month"],
+                           [s.name for s in by_cost], list(spec.controllers))
+    except StudyInterrupted:
+        raise
+    except KeyboardInterrupt:
+        # the store has written what it held and the cluster is closed: say what is on disk
+        stored = None if keys is None else len(
+            _done_keys(read_windows(out / "windows.parquet"), engine.retry_errors) & keys)
+        raise StudyInterrupted(stored, None if keys is None else len(keys)) from None
     return ResilienceResult(summary, rows, len(todo), len(tasks) - len(todo))
 
 

@@ -33,6 +33,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from resilient_hems.results import OutputError, writing
+
 WALL_CLOCK_COLUMNS: tuple[str, ...] = (
     "wall_s", "cpu_s", "finished_at", "worker", "solve_time_s_median", "solve_time_s_p95",
     "solve_time_s_p99", "solve_time_s_max", "solve_time_s_mean",
@@ -57,20 +59,34 @@ class StudyLocked(RuntimeError):
     """Another study holds the results folder."""
 
 
+DAMAGED_SUFFIX = ".damaged"
+"""Appended to the name of a part that cannot be read: set aside, out of the dataset."""
+
+
 class WindowStore:
     """The dataset ``folder`` (``windows.parquet``): part files ``part-NNNNNN-*.parquet``,
     each complete on disk, and an exclusive lock beside it for the study writing it (so two
     studies never interleave parts into one folder; the kernel drops it when the study
-    dies)."""
+    dies).
 
-    def __init__(self, folder: Path, batch: int = 50, flush_s: float = 5.0):
+    Opening the store reads every part through: one that does not read back (truncated,
+    empty or overwritten, as a crash of the machine or a full disk can leave it) is renamed
+    ``part-...parquet.damaged``, ``notes`` is told in one line, and its tasks count as not
+    done, so the study computes them again."""
+
+    def __init__(self, folder: Path, batch: int = 50, flush_s: float = 5.0,
+                 notes: Callable[[str], None] | None = None):
         self.folder, self.batch, self.flush_s = Path(folder), max(1, batch), flush_s
+        self._notes = notes or (lambda _text: None)
         self._rows: list[dict[str, Any]] = []
         self._since = time.monotonic()
         self._lock_fd: int | None = None
         self._seq = 0
 
     def __enter__(self) -> WindowStore:
+        if self.folder.exists() and not self.folder.is_dir():
+            raise OutputError(f"{self.folder}: is a file, not the study's results folder; "
+                              "move it away or choose another --out")
         self.folder.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.folder.with_name(f".{self.folder.name}.lock"),
                      os.O_RDWR | os.O_CREAT, 0o644)
@@ -83,6 +99,8 @@ class WindowStore:
         self._lock_fd = fd
         for tmp in self.folder.glob(".part-*.tmp"):  # a write cut short by a kill
             tmp.unlink(missing_ok=True)
+        for part in self._parts():
+            self._set_aside_if_damaged(part)
         parts = self._parts()
         self._seq = 1 + max((int(p.name.split("-")[1]) for p in parts), default=-1)
         return self
@@ -97,6 +115,20 @@ class WindowStore:
 
     def _parts(self) -> list[Path]:
         return sorted(self.folder.glob("part-*.parquet"))
+
+    def _set_aside_if_damaged(self, part: Path) -> None:
+        try:
+            schema = pq.read_table(part).schema
+            why = "" if {"key", "status"} <= set(schema.names) else "no key or status column"
+        except (pa.ArrowException, OSError) as err:
+            text = str(err).split(f"'{part}': ", 1)[-1]  # the note names the part already
+            why = f"{type(err).__name__}: {text}" if part.stat().st_size else "an empty file"
+        if not why:
+            return
+        aside = part.with_name(part.name + DAMAGED_SUFFIX)
+        os.replace(part, aside)
+        self._notes(f"{part} does not read back ({one_line(why)}); set aside as "
+                    f"{aside.name}, its tasks are computed again")
 
     def read(self) -> pd.DataFrame:
         """Every row on disk, the last one of each key (a retried task supersedes its
@@ -118,12 +150,23 @@ class WindowStore:
             return
         name = f"part-{self._seq:06d}-{uuid.uuid4().hex[:8]}.parquet"
         tmp = self.folder / f".{name}.tmp"
-        pq.write_table(_arrow_table(self._rows), tmp)
-        with open(tmp, "rb") as fh:  # durable before it takes its final name
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.folder / name)
+        try:
+            with writing(self.folder / name):  # a full disk names the part, in one line
+                pq.write_table(_arrow_table(self._rows), tmp)
+                with open(tmp, "rb") as fh:  # durable before it takes its final name
+                    os.fsync(fh.fileno())
+                os.replace(tmp, self.folder / name)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         self._seq += 1
         self._rows = []
+
+
+def one_line(text: str, limit: int = 120) -> str:
+    """``text`` on one line, at most ``limit`` characters."""
+    line = " ".join(text.split())
+    return line if len(line) <= limit else line[:limit - 3] + "..."
 
 
 def _arrow_table(rows: list[dict[str, Any]]) -> pa.Table:

@@ -16,6 +16,7 @@ from resilient_hems.weather.sun import (
 )
 from resilient_hems.weather.timegrid import (
     WeatherPadding,
+    WeatherResampled,
     infer_step_s,
     resample_weather,
     select_period,
@@ -40,6 +41,7 @@ __all__ = [
     "WIND_SPEED_MAX_M_S",
     "WeatherError",
     "WeatherPadding",
+    "WeatherResampled",
     "bundled_path",
     "check_sun",
     "infer_step_s",

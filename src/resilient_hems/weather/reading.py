@@ -9,6 +9,7 @@ import gzip
 import io
 import math
 import re
+import zlib
 from collections.abc import Callable
 from importlib.resources import files
 from importlib.resources.abc import Traversable
@@ -17,6 +18,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from resilient_hems.userfiles import (
+    NotRegularFile,
+    TooLarge,
+    fmt_bytes,
+    gunzip_at_most,
+    read_regular_file,
+)
 from resilient_hems.weather.common import (
     COLUMN_UNITS,
     FILL_HINT,
@@ -32,8 +40,19 @@ BUNDLED_IRMA = "gainesville_irma_2017-09-11_8days_10min.csv.gz"
 
 
 BUNDLED_YEAR = "gainesville_2017_15min.csv.gz"
-"""Bundled file: Gainesville FL, all of 2017 at 15 min, UTC-05:00 (its last row is missing in
-the source, so it needs ``fill_gaps=True``)."""
+"""Bundled file: Gainesville FL, all of 2017 at 15 min, UTC-05:00 (its last row, 23:45 on 31
+December, is missing in the source: it holds the 23:30 row, with a warning when a run uses
+it, see :data:`~resilient_hems.weather.validation.YEAR_END_HOLD_MAX_S`)."""
+
+
+MAX_WEATHER_BYTES = 256 << 20
+"""Largest weather text read [B]: a plain file's size, or what a gzip file inflates to
+(inflated in chunks, refused as soon as it passes this). A year at 1-min steps is about
+50 MB with the bundled year's 18 columns, 30 MB with the 5 required ones."""
+
+
+MAX_WEATHER_GZIP_BYTES = 64 << 20
+"""Largest gzip weather file read [B], as stored: a year at 1-min steps is about 7 MB."""
 
 
 _NA_STRINGS = ("nan", "na", "n/a", "null", "none", "-")
@@ -110,7 +129,10 @@ def read_weather(
       lower-case names of the bundled year file (``ghi``, ``dni``, ``dhi``, ``temp_air``,
       ``wind_speed``, ``clearsky_ghi``, ``dew_point``, ``cloud_type``, ...).
 
-    Checks, each raising :class:`WeatherError`: the file exists and parses; the columns in
+    Checks, each raising :class:`WeatherError`: the file exists, is a regular file (not a
+    FIFO, device or directory) of at most :data:`MAX_WEATHER_BYTES` (a gzip file: at most
+    :data:`MAX_WEATHER_GZIP_BYTES`, inflating to at most :data:`MAX_WEATHER_BYTES`), and
+    parses; the columns in
     :data:`REQUIRED_COLUMNS` are present; values are finite numbers (a cell that is text is
     quoted as text; only an empty cell or one of ``nan, na, n/a, null, none, -``, in any case,
     is a missing value); timestamps parse as ISO 8601, carry one single UTC offset, are unique
@@ -119,7 +141,9 @@ def read_weather(
     ``wind_speed`` in [0, 75] m/s). A GHI or DNI column whose maximum is above 0 but below
     2 W/m2 is taken to be in kW/m2 (so a file that holds only twilight hours is refused).
     A file whose first row is on 1 January and last row on 31 December of the same year must
-    cover that whole year; missing rows at its start or end count as a gap. Irradiance values
+    cover that whole year: missing rows at its start count as a gap, and so do those at its
+    end unless they are at most an hour (``YEAR_END_HOLD_MAX_S``): those hold the last row,
+    and a period that uses them says so (:class:`WeatherPadding`). Irradiance values
     in [-10, 0) W/m2 (night offsets) are clipped to 0; more negative values are an error.
     Extra columns whose cells are mostly text are dropped (their names go to
     ``df.attrs["dropped_columns"]``); text in a column that is required or mostly numbers is
@@ -147,7 +171,8 @@ def read_weather(
         ``wind_speed`` [m/s], plus any other numeric columns of the file; a tz-aware, sorted,
         uniform :class:`pandas.DatetimeIndex` named ``time`` (interval start). ``attrs`` holds
         ``source`` (file name), ``format`` (``"csv"`` or ``"psm3"``), ``filled`` (``""`` if
-        nothing was filled) and, for PSM3, ``metadata`` (pvlib's metadata dict).
+        nothing was filled), for rows held past a year's end ``held_from`` (the first one's
+        time) and ``held`` (what was done) and, for PSM3, ``metadata`` (pvlib's metadata dict).
 
     Raises
     ------
@@ -194,24 +219,35 @@ def _resolve(path: str | Path | None) -> tuple[Traversable | Path, str]:
             f"{p.name}: weather file not found at '{p}'. Check the path, or leave it empty to "
             f"use the bundled Irma week ({BUNDLED_IRMA})."
         )
-    if not p.is_file():
-        raise WeatherError(f"{p.name}: '{p}' is not a file; give the path of a weather CSV.")
     return p, p.name
 
 
 def _read_text(source: Traversable | Path, name: str) -> str:
     try:
-        raw = source.read_bytes()
+        raw = (read_regular_file(source, MAX_WEATHER_BYTES) if isinstance(source, Path)
+               else source.read_bytes())  # a bundled file inside a zip archive
+        if raw[:2] == b"\x1f\x8b":
+            if len(raw) > MAX_WEATHER_GZIP_BYTES:
+                raise TooLarge(f"the gzip file is {fmt_bytes(len(raw))}, more than the limit "
+                               f"of {fmt_bytes(MAX_WEATHER_GZIP_BYTES)}")
+            raw = gunzip_at_most(raw, MAX_WEATHER_BYTES)
+    except NotRegularFile as exc:
+        raise WeatherError(
+            f"{name}: cannot read '{source}': {exc}; give the path of a weather CSV."
+        ) from None
+    except TooLarge as exc:
+        raise WeatherError(
+            f"{name}: {exc} for a weather file (a year at 1-min steps is about 50 MB of "
+            "text, 7 MB as gzip); give a shorter period or a coarser step, or check that "
+            "this is a weather file."
+        ) from None
+    except (EOFError, zlib.error, gzip.BadGzipFile) as exc:
+        raise WeatherError(
+            f"{name}: the file looks gzip-compressed but cannot be decompressed ({exc}); "
+            "it may be truncated, download or copy it again."
+        ) from exc
     except OSError as exc:
         raise WeatherError(f"{name}: cannot read the file ({exc}); check its permissions.") from exc
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise WeatherError(
-                f"{name}: the file looks gzip-compressed but cannot be decompressed ({exc}); "
-                "it may be truncated, download or copy it again."
-            ) from exc
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

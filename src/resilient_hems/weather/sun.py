@@ -233,8 +233,16 @@ def _where(df: pd.DataFrame, i: int, lines: pd.Series | None) -> str:
         return t.isoformat()
     pos = int(lines.index.get_indexer([t])[0])
     if pos < 0:
-        return f"{t.isoformat()} (a row added by fill_gaps)"
+        added = "past the file's end, holding its last row" if _held(df, t) else (
+            "a row added by fill_gaps")
+        return f"{t.isoformat()} ({added})"
     return f"line {int(lines.iloc[pos])} ({t.isoformat()})"
+
+
+def _held(df: pd.DataFrame, t: pd.Timestamp) -> bool:
+    """Whether the row at ``t`` is one read_weather holds past the end of a year file."""
+    held_from = df.attrs.get("held_from")
+    return bool(held_from) and t >= pd.Timestamp(held_from)
 
 
 def _explain(
@@ -249,6 +257,11 @@ def _explain(
     """What the shift says about the timestamps, and what to do."""
     if shift_h == 0:
         filled = lines is not None and int(lines.index.get_indexer([df.index[i]])[0]) < 0
+        if filled and _held(df, df.index[i]):
+            return (
+                "That row is past the file's end and holds the file's last row, which has "
+                "daylight: add the rows missing at the end of the year to the file."
+            )
         if filled:
             return (
                 "That row was filled by fill_gaps, which interpolates irradiance straight "

@@ -51,7 +51,8 @@ def resample_weather(df: pd.DataFrame, step_s: int) -> pd.DataFrame:
     a plain repeat of its source value (the bundled 10-min Irma file is NSRDB's 30-min data
     repeated so), and the 15-min bundled year gives 10-min steps alternating "the value" and
     "the mean of two neighbours". The new steps start at the first timestamp; a trailing
-    step that would reach past the source's end is dropped.
+    step that would reach past the source's end is dropped. A :class:`WeatherResampled`
+    warning says so: from which step to which, and how.
 
     Parameters
     ----------
@@ -96,9 +97,21 @@ def resample_weather(df: pd.DataFrame, step_s: int) -> pd.DataFrame:
     out = pd.DataFrame(vals, index=new, columns=df.columns)
     out.index.name = "time"
     out.attrs = dict(df.attrs)
+    if src % step_s == 0:
+        how = f"each value repeated over {src // step_s} steps"
+    elif step_s % src == 0:
+        how = f"each step the mean of {step_s // src} rows"
+    else:
+        how = f"the rows held over {fmt_step(g)}, then averaged {k} at a time"
     out.attrs["resampled"] = (f"from {fmt_step(src)} to {fmt_step(step_s)} by the "
-                              "time-weighted mean of each step")
+                              f"time-weighted mean of each step ({how})")
+    warnings.warn(f"{name}: the weather was resampled {out.attrs['resampled']}",
+                  WeatherResampled, stacklevel=2)
     return out
+
+
+class WeatherResampled(UserWarning):
+    """Weather on another step than the simulation's was resampled to it."""
 
 
 def _hold(df: pd.DataFrame, src: int, step_s: int) -> pd.DataFrame:
@@ -121,8 +134,10 @@ def select_period(
     :class:`WeatherPadding` warning: a step after the data's end repeats the data one year
     earlier if they span at least 365 days (a year study starting in late December wraps
     into the same year's January), else the data's last day. Padding covers at most that
-    period (one year, or one day) past the end; beyond it the period is refused. The index
-    keeps the period's own times; ``attrs["padded"]`` says what was padded.
+    period (one year, or one day) past the end; beyond it the period is refused. Steps that
+    use the rows a file a little short of a whole year holds past its end (see
+    ``validation.YEAR_END_HOLD_MAX_S``) are named by a :class:`WeatherPadding` warning too.
+    The index keeps the period's own times; ``attrs["padded"]`` says what was padded.
 
     Parameters
     ----------
@@ -180,6 +195,12 @@ def select_period(
             f"{name}: the data end at {(idx[-1] + td).isoformat()}; the last {n_padded} "
             f"step(s) of the period (to {(t0 + n_steps * td).isoformat()}) repeat {rule}",
             WeatherPadding, stacklevel=2)
+    held = _held(df, source_times, td)
+    n_held = int(held.sum())
+    if n_held:
+        warnings.warn(
+            f"{name}: {n_held} step(s) of the period, from {needed[held][0].isoformat()}, use "
+            f"rows past the file's end: {df.attrs['held']}", WeatherPadding, stacklevel=2)
     have = source_times.isin(idx)
     if not have.all():
         n_before = int((needed < idx[0]).sum())
@@ -204,9 +225,21 @@ def select_period(
     out = df.loc[source_times].copy()
     out.index = needed
     out.attrs = dict(df.attrs)
-    if n_padded:
-        out.attrs["padded"] = f"{n_padded} step(s) at the end repeat {rule}"
+    padded = [f"{n_padded} step(s) at the end repeat {rule}"] if n_padded else []
+    if n_held:
+        padded.append(f"{n_held} step(s) use rows past the file's end: {df.attrs['held']}")
+    if padded:
+        out.attrs["padded"] = "; ".join(padded)
     return out
+
+
+def _held(df: pd.DataFrame, source_times: pd.DatetimeIndex, td: pd.Timedelta) -> np.ndarray:
+    """Which steps (data times ``source_times``, each lasting ``td``) reach into the rows held
+    past the end of a file a little short of a whole year (``validation._hold_year_end``)."""
+    held_from = df.attrs.get("held_from")
+    if not held_from:
+        return np.zeros(len(source_times), dtype=bool)
+    return np.asarray(source_times + td > pd.Timestamp(held_from))
 
 
 class WeatherPadding(UserWarning):

@@ -31,6 +31,14 @@ TEMP_AIR_RANGE_C = (-60.0, 60.0)
 WIND_SPEED_MAX_M_S = 75.0
 
 
+YEAR_END_HOLD_MAX_S = 3600
+"""Rows missing at the end of a file that spans 1 January .. 31 December, up to this long
+[s], are not a gap: they hold the file's last row (NSRDB year files lack their last row, the
+bundled year its 23:45 on 31 December), and a period that uses them says so
+(:func:`select_period`, a :class:`WeatherPadding` warning). A longer tail is a gap, as are
+rows missing at the start of the year; ``fill_gaps`` interpolates both as before."""
+
+
 def validate(df: pd.DataFrame, line_no: np.ndarray, name: str, fill_gaps: bool) -> pd.DataFrame:
     idx = df.index
     if len(idx) < 2:
@@ -66,6 +74,8 @@ def validate(df: pd.DataFrame, line_no: np.ndarray, name: str, fill_gaps: bool) 
     gaps = np.flatnonzero(diffs > step)
     n_inside = int((diffs[gaps] // step - 1).sum())
     n_before, n_after = _year_edge_missing(idx, td)
+    n_held = n_after if not fill_gaps and n_after * step <= YEAR_END_HOLD_MAX_S else 0
+    n_after -= n_held
     n_missing = n_inside + n_before + n_after
     if n_missing and not fill_gaps:
         n_gaps = gaps.size + (n_before > 0) + (n_after > 0)
@@ -114,7 +124,22 @@ def validate(df: pd.DataFrame, line_no: np.ndarray, name: str, fill_gaps: bool) 
             df[col] = df[col].clip(lower=0.0)
     df.index.name = "time"
     df.attrs["filled"] = filled
-    return df
+    return _hold_year_end(df, td, n_held) if n_held else df
+
+
+def _hold_year_end(df: pd.DataFrame, td: pd.Timedelta, n: int) -> pd.DataFrame:
+    """``df`` with ``n`` rows after its last (to the end of its year) holding the last row;
+    ``attrs["held_from"]`` is where they start and ``attrs["held"]`` says what was done."""
+    attrs = dict(df.attrs)
+    last = df.index[-1]
+    grid = pd.date_range(df.index[0], last + n * td, freq=td, name="time")
+    out = df.reindex(grid).ffill()
+    out.attrs = attrs
+    out.attrs["held_from"] = (last + td).isoformat()
+    out.attrs["held"] = (f"the file ends at {(last + td).isoformat()}, {n} row(s) short of the "
+                         f"end of year {last.year}; those rows hold its last row "
+                         f"({last.isoformat()})")
+    return out
 
 
 def _fill(
