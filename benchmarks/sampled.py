@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import variant_config
+from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
 
@@ -22,7 +22,7 @@ def sampled_horizons(bench_json: Path, case: str
     if comp is None:
         raise SystemExit(f"{bench_json} has no comparison for case {case!r}")
     days = float(result["scenario"]["days"])
-    cfg = variant_config(ScenarioConfig().updated(simulation={"days": days}), case)
+    cfg = resolve(ScenarioConfig().updated(simulation={"days": days}), case).config
     exo = build_exogenous(cfg)
     model = controller_model(cfg)
     n = model.n

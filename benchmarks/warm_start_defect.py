@@ -13,6 +13,7 @@ cold ``solve_dp`` of the same horizon gave J = -5123 with the compressor on. Now
 from __future__ import annotations
 
 from resilient_hems.config import ScenarioConfig
+from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.dp import solve_dp
 from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
@@ -21,7 +22,7 @@ from resilient_hems.systems import PAPER_SIZES
 
 cfg = PAPER_SIZES["E"].apply(ScenarioConfig()).updated(
     simulation={"start": "2017-09-12T00:00:00-05:00", "days": 1.0})
-r = run_scenario(cfg, "mpc")
+r = run_scenario(resolve(cfg, "mpc"))
 ts, m = r.timeseries, controller_model(cfg)
 print("fridge not served h/day", r.metrics["fridge_not_served_h_per_day"],
       "max T", r.metrics["fridge_max_c"])

@@ -56,7 +56,8 @@ class DecisionSource(StrEnum):
 
 DEGRADED_SOURCES = (DecisionSource.PREVIOUS_PLAN, DecisionSource.FALLBACK,
                     DecisionSource.SAFE_DEFAULT)
-"""Sources of a step the MPC's fresh plan did not command (for the MPC's runs)."""
+"""Sources of a step the MPC's fresh plan did not command (for the MPC's runs): the results
+table's "degraded steps", in this order (``report.tables``)."""
 
 
 @dataclass(frozen=True)

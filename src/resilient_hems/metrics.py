@@ -11,9 +11,13 @@ Definitions (all documented in REPRODUCTION.md):
   band. Primary resiliency = 24 h minus this, per day (the paper's fig. 8 measure).
 * secondary not served: steps in which secondary load was wanted (schedule) but not
   powered, in % of the steps in which it was wanted.
-* food safety (``food_safety``): the longest spells above the band and without power, and
-  whether the food is still safe by the USDA rule (above 4.4 degC for more than 2 h) and
-  the paper's CDC rule (4 h or more without power), with the time each first failed.
+* food safety (``food_safety``): the time above 40 °F (4.444 °C) and without power over
+  the run and the longest spell of each, and whether the food is still safe by the USDA
+  rule (more than 2 h above 40 °F in all) and the paper's CDC rule (4 h or more without
+  power in all: the fridge could not have had power, ``plant_fridge_power_available`` 0,
+  or needed it and got none), with the time each first failed. The temperatures are the
+  plant's true ones (``t_fr_c``, ``t_fr_next_c``), never the controller's readings or the
+  supervisor's estimates: ``food_temperature_source`` says so in every summary.
 """
 
 from __future__ import annotations
@@ -39,7 +43,8 @@ def run_metrics(
     food: FoodSafetyRules = DEFAULT_RULES,
 ) -> dict[str, Any]:
     """All metrics of one run, with the food-safety verdicts of ``food``
-    (``food_safety``). ``days`` defaults to the simulated length."""
+    (``food_safety``). ``days`` defaults to the simulated length. The one place a run's
+    step records are checked against the schema (``check_schema``)."""
     check_schema(ts)
 
     def col(c: Col) -> np.ndarray:
@@ -102,5 +107,7 @@ def run_metrics(
         "solve_gap_median": float(np.median(gaps)) if gaps.size else 0.0,
         "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
         **food_safety_metrics(pd.DatetimeIndex(ts.index), col(Col.T_FR_C), t_next, needed,
-                              fridge_on == 1, step_s, t_high_c, food),
+                              fridge_on == 1, col(Col.PLANT_FRIDGE_POWER_AVAILABLE) == 1,
+                              step_s, t_high_c, food),
+        "food_temperature_source": "plant",
     }

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from resilient_hems.config import ScenarioConfig
+from resilient_hems.config import ScenarioConfig, parse_config
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,8 @@ class System:
         return self.series * self.battery.voltage_v
 
     def overrides(self) -> dict[str, dict[str, Any]]:
-        """The scenario sections this system sets (the battery starts full)."""
+        """The scenario fields this system sets (the battery starts full). How the battery's
+        limits are read (``battery.rate_basis``) is the scenario's, not the system's."""
         string_wh = self.series * self.battery.energy_wh
         capacity = self.strings * string_wh
         return {
@@ -87,14 +88,23 @@ class System:
                 "initial_energy_wh": capacity,
                 "charge_limit": self.battery.charge_c_rate_per_h * capacity,
                 "discharge_limit": self.battery.discharge_c_rate_per_h * capacity,
-                "rate_basis": "power_w",
                 "voltage_v": self.bus_voltage_v,
             },
         }
 
     def apply(self, cfg: ScenarioConfig) -> ScenarioConfig:
-        """``cfg`` with this system's PV and battery."""
-        return cfg.updated(**self.overrides())
+        """``cfg`` with this system's PV and battery, everything else kept, the reading of
+        the battery limits (``battery.rate_basis``) included: with
+        ``examples/battery_limits_per_step.toml`` (REPRODUCTION.md, interpretation 3) the
+        limits stay Wh per step, and they scale with the strings under either reading
+        (0.15 C and 844.5 per 5400 Wh string). The one way every study sizes a scenario
+        (``hems sizing``, ``hems resilience``); a ConfigError names the size, the field, the
+        value and the rule."""
+        data = cfg.model_dump()
+        for section, fields in self.overrides().items():
+            data[section] = {**data[section], **fields}
+        return parse_config(data, f"size {self.name} ({self.panels} panels, {self.strings} "
+                                  "battery strings)")
 
 
 PAPER_SIZES = MappingProxyType({s.name: s for s in (

@@ -6,6 +6,7 @@ from pytest import approx
 
 from resilient_hems.config import ScenarioConfig, Shortfall
 from resilient_hems.messages import Command
+from resilient_hems.models.battery import discharge_wh
 from resilient_hems.sim.plant import plant_params, plant_step
 
 TOL = 1e-9
@@ -58,6 +59,15 @@ def test_plant_step_invariants(cmd, e_bat, t_fr, pv, t_house, secondary, rule, b
     )
     if rule is Shortfall.BROWNOUT and r.shortfall:
         assert r.fridge_on == 0 and r.secondary_on == 0
+    # the fridge could have had power: the bus up and the energy for it alone there,
+    # whatever was commanded; a powered fridge always could
+    b = p.battery
+    there = pv + discharge_wh(float("inf"), e_bat, b.e_lo_wh, b.discharge_limit_wh,
+                              b.eta_discharge)
+    bus_down = rule is Shortfall.BROWNOUT and r.shortfall
+    fits = p.fridge.energy_on_wh / p.eta_inverter <= there + 1e-9
+    assert r.fridge_power_available == int(fits and not bus_down)
+    assert r.fridge_on <= r.fridge_power_available
 
 
 def test_brownout_versus_shedding_by_hand():
@@ -69,3 +79,24 @@ def test_brownout_versus_shedding_by_hand():
         r = plant_step(4.5, 1110.0, Command(u_fr=1, u_s=1), 25.0, 29.0, 51.33, p)
         assert (r.fridge_on, r.secondary_on) == expected
         assert r.shortfall == 1
+
+
+def test_fridge_power_available_by_hand():
+    # the fridge alone needs 41.67 / 0.9 = 46.3 Wh at the inverter's input
+    for rule in Shortfall:
+        p = plant_params(ScenarioConfig().updated(simulation={"shortfall": rule}))
+        e_lo = p.battery.e_lo_wh
+        # a battery at its floor and no PV: no energy, commanded or not (a cold fridge too)
+        for u_fr in (0, 1):
+            r = plant_step(1.0, e_lo, Command(u_fr=u_fr, u_s=0), 0.0, 29.0, 51.33, p)
+            assert (r.fridge_on, r.fridge_power_available) == (0, 0)
+        # a full battery, the fridge left idle: the energy was there
+        r = plant_step(1.0, p.battery.e_hi_wh, Command(u_fr=0, u_s=1), 0.0, 29.0, 51.33, p)
+        assert (r.fridge_on, r.shortfall, r.fridge_power_available) == (0, 0, 1)
+        # 52 Wh there: the fridge alone fits, with the secondary (103.3 Wh) it does not; a
+        # brown-out takes the bus down (no power), shedding keeps the fridge
+        r = plant_step(4.5, e_lo + 30.0, Command(u_fr=1, u_s=1), 25.0, 29.0, 51.33, p)
+        assert r.fridge_power_available == int(rule is Shortfall.SHED_SECONDARY)
+        # 27 Wh there: not enough for the fridge alone, shed in the shortfall
+        r = plant_step(4.5, e_lo + 30.0, Command(u_fr=1, u_s=0), 0.0, 29.0, 51.33, p)
+        assert (r.shortfall, r.fridge_on, r.fridge_power_available) == (1, 0, 0)

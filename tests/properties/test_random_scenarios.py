@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.sim.loop import run_closed_loop
 
@@ -82,7 +82,7 @@ def test_random_scenario_runs_and_keeps_the_invariants(data, weather_seed, kind)
     cfg = ScenarioConfig().updated(**data)
     weather = _weather(weather_seed, STEPS + cfg.controller.horizon_steps)
     exo = build_exogenous(cfg, weather)
-    ts = run_closed_loop(cfg, make_controller(cfg, kind), exo)
+    ts = run_closed_loop(cfg, make_controller(resolve(cfg, kind)), exo)
     assert len(ts) == STEPS
     for col in ("cmd_u_fr", "cmd_u_s", "plant_fridge_on", "plant_secondary_on"):
         assert set(ts[col].unique()) <= {0, 1}

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.control.supervisor import repair_series
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.messages import Forecast, Observation
@@ -24,7 +24,7 @@ def exo():
 
 def _run(exo, kind="mpc", **faults):
     cfg = DAY.updated(faults=faults) if faults else DAY
-    ts = run_closed_loop(cfg, make_controller(cfg, kind), exo)
+    ts = run_closed_loop(cfg, make_controller(resolve(cfg, kind)), exo)
     return ts, run_metrics(ts, 600, 0.0, 4.0)
 
 
@@ -60,7 +60,7 @@ def test_a_crashing_solver_is_caught_and_the_step_falls_back(exo):
     def crash(_inputs):
         raise RuntimeError("solver segfault stand-in")
 
-    sup = make_controller(DAY, "mpc", solve=lambda _model: crash)
+    sup = make_controller(resolve(DAY, "mpc"), solve=lambda _model: crash)
     ts = run_closed_loop(DAY, sup, exo)
     assert (ts["source"] == "fallback").all()
     assert ts["solve_status"].str.startswith("error: RuntimeError").all()
@@ -96,7 +96,7 @@ def test_noisy_sensors_are_used_as_read_and_the_run_degrades_gracefully(exo, bas
 
 
 def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_default():
-    sup = make_controller(DAY, "baseline")
+    sup = make_controller(resolve(DAY, "baseline"))
     exo = build_exogenous(DAY)
     fc = Forecast(exo.pv_wh, exo.t_house_c, exo.secondary_wh)
     decisions = []

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig, SupervisorConfig
 from resilient_hems.control.baseline import BaselineController
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.control.supervisor import Supervisor, safe_cooling
 from resilient_hems.exogenous import Exogenous, build_exogenous
@@ -71,7 +71,8 @@ def _blind_run(cfg: ScenarioConfig, exo: Exogenous, kind: str, fridge: bool, bat
                ) -> pd.DataFrame:
     sink = FrameSink()
     run_loop(Blind(SimulatedPlant.of(cfg, exo), fridge, battery),
-             PerfectForecaster(exo, cfg.controller.horizon_steps), make_controller(cfg, kind),
+             PerfectForecaster(exo, cfg.controller.horizon_steps),
+             make_controller(resolve(cfg, kind)),
              SimClock(exo.times[:exo.n_steps]), sink)
     return sink.frame()
 
@@ -79,14 +80,14 @@ def _blind_run(cfg: ScenarioConfig, exo: Exogenous, kind: str, fridge: bool, bat
 @pytest.fixture(scope="module")
 def day():
     exo = build_exogenous(DAY)
-    clean = run_closed_loop(DAY, make_controller(DAY, "baseline"), exo)
+    clean = run_closed_loop(DAY, make_controller(resolve(DAY, "baseline")), exo)
     return exo, _violation(DAY, clean)
 
 
 @pytest.fixture(scope="module")
 def week():
     exo = build_exogenous(WEEK)
-    clean = run_closed_loop(WEEK, make_controller(WEEK, "baseline"), exo)
+    clean = run_closed_loop(WEEK, make_controller(resolve(WEEK, "baseline")), exo)
     return exo, _violation(WEEK, clean)
 
 
@@ -132,7 +133,7 @@ def _steps(sup: Supervisor, exo: Exogenous, readings: list[tuple[float, float]])
 
 def test_with_no_reading_ever_the_estimate_is_the_model_from_the_band_middle(day):
     exo, _ = day
-    steps = _steps(make_controller(DAY, "baseline"), exo, [(NAN, NAN)] * 144)
+    steps = _steps(make_controller(resolve(DAY, "baseline")), exo, [(NAN, NAN)] * 144)
     u = np.array([d.command.u_fr for d, _ in steps])
     want = recursion(0.5 * (T_LO + T_HI), u, exo.t_house_c[:144])
     got = np.array([s[0] for _, s in steps])
@@ -155,7 +156,7 @@ def test_after_a_reading_the_estimate_goes_on_from_it_through_the_safe_default(d
     default, and one recursion from the reading through all of them."""
     exo, _ = day
     readings = [(3.0, 4000.0)] + [(NAN, 4000.0)] * 29
-    steps = _steps(make_controller(DAY, "baseline"), exo, readings)
+    steps = _steps(make_controller(resolve(DAY, "baseline")), exo, readings)
     sources = [d.source for d, _ in steps]
     assert sources == [DecisionSource.BASELINE] * 7 + [DecisionSource.SAFE_DEFAULT] * 23
     u = np.array([d.command.u_fr for d, _ in steps])
@@ -192,7 +193,7 @@ def test_a_visible_battery_that_cannot_carry_the_compressor_is_not_asked_to(day)
 def test_total_sensor_loss_for_a_day(day, kind):
     exo, clean = day
     cfg = DAY.updated(faults={"sensor_dropout_rate": 1.0})
-    ts = run_closed_loop(cfg, make_controller(cfg, kind), exo)
+    ts = run_closed_loop(cfg, make_controller(resolve(cfg, kind)), exo)
     _check_total_loss(cfg, ts, clean)
 
 
@@ -200,7 +201,7 @@ def test_total_sensor_loss_for_a_day(day, kind):
 def test_total_sensor_loss_for_the_week(week, kind):
     exo, clean = week
     cfg = WEEK.updated(faults={"sensor_dropout_rate": 1.0})
-    ts = run_closed_loop(cfg, make_controller(cfg, kind), exo)
+    ts = run_closed_loop(cfg, make_controller(resolve(cfg, kind)), exo)
     _check_total_loss(cfg, ts, clean)
 
 
@@ -246,7 +247,7 @@ def test_only_the_fridge_reading_lost(day):
 def test_intermittent_dropouts(day, kind, rate):
     exo, clean = day
     cfg = DAY.updated(faults={"sensor_dropout_rate": rate, "seed": 11})
-    ts = run_closed_loop(cfg, make_controller(cfg, kind), exo)
+    ts = run_closed_loop(cfg, make_controller(resolve(cfg, kind)), exo)
     assert ts["measured_t_fr_c"].isna().mean() == pytest.approx(rate, abs=0.15)
     safe = ts[ts["source"] == "safe_default"]
     assert (safe["cmd_u_s"] == 0).all()

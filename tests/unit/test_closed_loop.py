@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller
+from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.control.mpc.controller import gamma_to_command
 from resilient_hems.control.mpc.problem import Plan
 from resilient_hems.exogenous import build_exogenous
@@ -27,7 +27,8 @@ def exo():
 
 @pytest.fixture(scope="module", params=["baseline", "mpc"])
 def run(request, exo):
-    return request.param, run_closed_loop(ONE_DAY, make_controller(ONE_DAY, request.param), exo)
+    controller = make_controller(resolve(ONE_DAY, request.param))
+    return request.param, run_closed_loop(ONE_DAY, controller, exo)
 
 
 def test_run_conserves_energy_and_follows_the_models(run):
@@ -47,10 +48,12 @@ def test_run_conserves_energy_and_follows_the_models(run):
     assert ts["e_bat_next_wh"].between(b.min_energy_wh - 1e-9, b.capacity_wh + 1e-9).all()
     # served secondary energy never exceeds demand, and only when powered
     assert (ts["secondary_served_wh"] <= ts["secondary_demand_wh"] + 1e-12).all()
+    # a powered fridge could have had power
+    assert (ts["plant_fridge_on"] <= ts["plant_fridge_power_available"]).all()
 
 
 def test_mpc_keeps_the_first_day_in_the_band(exo):
-    ts = run_closed_loop(ONE_DAY, make_controller(ONE_DAY, "mpc"), exo)
+    ts = run_closed_loop(ONE_DAY, make_controller(resolve(ONE_DAY, "mpc")), exo)
     m = run_metrics(ts, 600, 0.0, 4.0)
     # day 1 is the storm day but the battery starts full: the MPC has the energy it needs
     assert m["fridge_violation_h_per_day"] == 0.0
@@ -100,6 +103,33 @@ def test_metrics_by_hand():
     assert m["solve_time_s_median"] == pytest.approx(0.035)
 
 
+def _cold_idle_frame(n: int, available: list[int]) -> pd.DataFrame:
+    """``n`` steps of a cold fridge (2 degC) left idle, not needing power."""
+    idx = pd.date_range("2017-09-11", periods=n, freq="10min", tz="-05:00")
+    columns = {c.value: [0.0] * n for c in Col}
+    columns.update({"t_fr_c": [2.0] * n, "t_fr_next_c": [2.0] * n, "cmd_rate": [1.0] * n,
+                    "e_bat_next_wh": [1080.0] * n, "source": ["baseline"] * n,
+                    "solve_status": ["n/a"] * n, "plant_fridge_power_available": available})
+    return pd.DataFrame(columns, index=idx).astype({c.value: t for c, t in DTYPES.items()})
+
+
+def test_food_safety_counts_the_hours_the_fridge_could_not_have_had_power():
+    # 4 h (24 steps) with the bus down from 01:00, the fridge cold and not needing power:
+    # the CDC rule fails at 05:00 although not one step was "not served"
+    m = run_metrics(_cold_idle_frame(36, [1] * 6 + [0] * 24 + [1] * 6), 600, 0.0, 4.0)
+    assert m["fridge_not_served_h_per_day"] == 0.0
+    assert m["food_safe_cdc"] is False
+    assert m["food_total_without_power_h"] == 4.0
+    assert m["food_unsafe_since_cdc"] == "2017-09-11T05:00:00-05:00"
+    assert m["food_safe_usda"] is True
+    # the verdicts rest on the plant's true temperature, and the summary says so
+    assert m["food_temperature_source"] == "plant"
+    assert m["fridge_temperature_nan_samples"] == 0
+    # the same fridge left idle by its controller with the energy there: safe
+    m = run_metrics(_cold_idle_frame(36, [1] * 36), 600, 0.0, 4.0)
+    assert m["food_total_without_power_h"] == 0.0 and m["food_safe_cdc"] is True
+
+
 @pytest.mark.parametrize(
     ("gamma", "charge", "discharge", "rate"),
     [(-0.5, 0, 1, 1.0), (0.0, 0, 0, 1.0), (0.4, 1, 0, 1.0), (1.0, 1, 0, 1.0), (1.5, 1, 0, 2.0)],
@@ -117,9 +147,9 @@ def test_failed_solve_falls_back_to_the_baseline_in_the_same_step(exo):
         return Plan(nan, nan, nan, nan, nan, float("nan"), status=SolveStatus.TIME_LIMIT,
                     gap=np.inf)
 
-    mpc = make_controller(ONE_DAY, "mpc", solve=lambda _model: no_solution)
+    mpc = make_controller(resolve(ONE_DAY, "mpc"), solve=lambda _model: no_solution)
     ts = run_closed_loop(ONE_DAY, mpc, exo)
-    baseline = run_closed_loop(ONE_DAY, make_controller(ONE_DAY, "baseline"), exo)
+    baseline = run_closed_loop(ONE_DAY, make_controller(resolve(ONE_DAY, "baseline")), exo)
     assert (ts["source"] == "fallback").all()
     # every step fell back, so the run is the baseline's, step for step
     np.testing.assert_array_equal(ts["plant_fridge_on"], baseline["plant_fridge_on"])

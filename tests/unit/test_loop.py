@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import VARIANTS, make_controller, variant_config
-from resilient_hems.control.mpc.dp import _actions
-from resilient_hems.control.mpc.dpcore import successor
+from resilient_hems.control.factory import VARIANTS, make_controller, resolve
+from resilient_hems.control.mpc.dp.grid import actions as _actions
+from resilient_hems.control.mpc.dp.grid import successor
 from resilient_hems.control.mpc.problem import HorizonInputs, controller_model, simulate_model
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.forecast.perfect import PerfectForecaster
@@ -132,13 +132,37 @@ def test_parquet_sink_keeps_finished_parts_and_reads_back_the_frame(exo, tmp_pat
 
 
 def test_metrics_need_the_whole_schema(exo):
-    ts = run_scenario(DAY, "baseline", exogenous=exo).timeseries
+    ts = run_scenario(resolve(DAY, "baseline"), exogenous=exo).timeseries
     with pytest.raises(ValueError, match="plant_fridge_on"):
         run_metrics(ts.drop(columns=["plant_fridge_on"]), 600, 0.0, 4.0)
 
 
+def test_the_schema_is_checked_once_a_run(exo, monkeypatch):
+    import resilient_hems.metrics as metrics_module
+    import resilient_hems.sim.loop as loop_module
+
+    calls = []
+
+    def counting(frame):
+        calls.append(len(frame))
+        return check_schema(frame)
+
+    monkeypatch.setattr(metrics_module, "check_schema", counting)
+    monkeypatch.setattr(loop_module, "check_schema", counting, raising=False)
+    run_scenario(resolve(DAY, "baseline"), exogenous=exo)
+    assert calls == [144]
+
+
+def test_the_record_says_whether_the_fridge_could_have_had_power(exo):
+    ts = run_scenario(resolve(DAY, "baseline"), exogenous=exo).timeseries
+    available = ts[Col.PLANT_FRIDGE_POWER_AVAILABLE.value]
+    assert str(available.dtype) == "int64" and set(available.unique()) <= {0, 1}
+    assert (ts[Col.PLANT_FRIDGE_ON.value] <= available).all()
+
+
 def test_run_scenario_is_a_pure_function_of_its_inputs(exo):
-    a, b = run_scenario(DAY, "baseline"), run_scenario(DAY, "baseline", exogenous=exo)
+    run = resolve(DAY, "baseline")
+    a, b = run_scenario(run), run_scenario(run, exogenous=exo)
     pd.testing.assert_frame_equal(a.timeseries, b.timeseries)
     assert a.metrics == b.metrics
     assert all(not isinstance(v, dict | list) for v in a.metrics.values())  # flat
@@ -150,7 +174,7 @@ def test_a_december_start_runs_on_the_bundled_year_at_10_min():
         simulation={"start": "2017-12-31T00:00:00-05:00", "days": 1.0})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = run_scenario(cfg, "mpc")
+        result = run_scenario(resolve(cfg, "mpc"))
     padding = [w for w in caught if issubclass(w.category, WeatherPadding)]
     assert len(padding) == 1 and "one year earlier" in str(padding[0].message)
     ts = result.timeseries
@@ -164,8 +188,26 @@ def test_a_december_start_runs_on_the_bundled_year_at_10_min():
 
 def test_every_variant_builds_through_the_one_factory():
     for name, v in VARIANTS.items():
-        cfg = variant_config(DAY, name)
+        cfg = resolve(DAY, name).config
         assert all(getattr(cfg.controller, k) == val for k, val in v.overrides.items())
-        assert make_controller(DAY, name).name in ("baseline", "mpc")
-    with pytest.raises(ValueError, match="choose one of baseline, mpc"):
-        make_controller(DAY, "mpc_typo")
+        assert make_controller(resolve(DAY, name)).name in ("baseline", "mpc")
+    with pytest.raises(ValueError, match=r"choose one of baseline, .*mpc_paper"):
+        make_controller(resolve(DAY, "mpc_typo"))
+
+
+def test_a_variants_overrides_are_applied_once_per_run(monkeypatch, exo):
+    """``resolve`` is the one place: a run of ``hems reproduce`` (its stored-run key, the
+    closed loop, the controller) applied the overrides three times before (issue 18,
+    item 15)."""
+    from resilient_hems.studies.reproduce import run_variant
+
+    real, applied = ScenarioConfig.updated, []
+
+    def counting(self, **sections):
+        if "controller" in sections:
+            applied.append(sections["controller"])
+        return real(self, **sections)
+
+    monkeypatch.setattr(ScenarioConfig, "updated", counting)
+    run_variant(DAY, "mpc_paper", exo, out=None)
+    assert applied == [VARIANTS["mpc_paper"].overrides]

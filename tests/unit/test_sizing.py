@@ -1,27 +1,30 @@
 """The sizing study: the cost claim on hand-made rows, the charge-limit metrics by hand,
-sizing.json's schema and the reuse of finished runs on a one-day scenario, and the
-command line's refusals."""
+sizing.json's schema and the reuse of finished runs on a one-day scenario, the same sized
+scenarios as the year study's, and the command line's refusals."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
 from resilient_hems.cli import app
-from resilient_hems.config import ScenarioConfig
-from resilient_hems.studies import sizing
+from resilient_hems.config import ScenarioConfig, load_config
+from resilient_hems.studies import resilience, sizing
 from resilient_hems.studies.sizing import (
     ROW_METRICS,
     claim_lines,
     cost_claim,
     run_derived_metrics,
     run_sizing,
-    sized_config,
+    sizing_runs,
 )
 from resilient_hems.systems import PAPER_SIZES
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def _row(size: str, cost: float, controller: str, not_served: float, violation: float
@@ -67,14 +70,29 @@ def test_claim_ties_in_cost_keep_the_study_order():
     assert cost_claim(rows)["fridge_not_served_h_per_day"]["size"] == "X"
 
 
-def test_sized_config_is_the_system_and_keeps_the_limit_reading():
-    base = ScenarioConfig()
-    e = PAPER_SIZES["E"]
-    assert sized_config(base, e) == e.apply(base)
-    per_step = base.updated(battery={"rate_basis": "energy_per_step_wh"})
-    cfg = sized_config(per_step, e)
-    assert cfg.battery.rate_basis.value == "energy_per_step_wh"
-    assert cfg.pv.n_panels == 5 and cfg.battery.capacity_wh == 10800.0
+def test_sizing_and_resilience_build_the_same_systems():
+    # issue 18, item 14: hems resilience dropped the scenario's battery-limit reading, so
+    # the per-step example gave other battery limits there than in hems sizing
+    cfg = load_config(EXAMPLES / "battery_limits_per_step.toml")
+    runs = {r.size: r.config for r in sizing_runs(cfg, PAPER_SIZES, ("baseline",))}
+    spec = resilience.ResilienceSpec(cfg, tuple(PAPER_SIZES.values()), ("baseline",),
+                                     days=7, every_days=365)
+    # the tasks need the weather only for the year and the UTC offset of the window starts
+    year = pd.DataFrame({"ghi": [0.0]}, index=pd.DatetimeIndex(
+        [pd.Timestamp("2017-01-01T00:00:00-05:00")]))
+    base = resilience.study_base(spec.base)
+    tasks = {t.size.name: t.config for t in resilience.make_tasks(spec, base, year, "w")}
+    assert set(tasks) == set(runs) == set("ABCDEF")
+    # the studies differ in their period and weather file only
+    sections = set(ScenarioConfig.model_fields) - {"simulation", "weather"}
+    for name, system in PAPER_SIZES.items():
+        for section in sections:
+            assert getattr(tasks[name], section) == getattr(runs[name], section), (name,
+                                                                                   section)
+        battery = runs[name].battery
+        assert battery.rate_basis.value == "energy_per_step_wh"
+        assert battery.charge_limit == pytest.approx(810.0 * system.strings)
+        assert battery.discharge_wh_per_step(600) == pytest.approx(844.5 * system.strings)
 
 
 def test_charge_limit_metrics_by_hand():
@@ -137,9 +155,9 @@ def test_finished_runs_are_reused_and_a_changed_one_is_not(study, monkeypatch):
     out, first = study
     calls = []
 
-    def counted(config, kind, weather=None, **kw):
-        calls.append((config.pv.n_panels, kind))
-        return real(config, kind, weather, **kw)
+    def counted(run, weather=None, **kw):
+        calls.append((run.config.pv.n_panels, run.name))
+        return real(run, weather, **kw)
 
     real = sizing.run_scenario
     monkeypatch.setattr(sizing, "run_scenario", counted)
@@ -179,3 +197,23 @@ def test_cli_bad_option_exit_2(tmp_path, args, needle):
     assert needle in res.output
     assert "Traceback" not in res.output
     assert not (tmp_path / "o").exists()
+
+
+def test_cli_out_that_is_a_file_is_one_line(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    res = CliRunner().invoke(app, ["sizing", "--out", str(afile), "--sizes", "A"])
+    assert res.exit_code == 2
+    assert res.output.count("error:") == 1 and "is a file, not a folder" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_a_row_without_a_food_verdict_reads_unknown_never_safe():
+    """A run whose metrics hold no verdict is "unknown" in the table (issue 18, item 11),
+    as the results table says it; before, its food columns were empty."""
+    row = {**dict.fromkeys(sizing.ROW_METRICS), "size": "A", "panels": 3, "batteries": 2,
+           "cost_usd": 1100.0, "controller": "mpc"}
+    cols, rows = sizing.table_rows([row])
+    got = dict(zip(cols, rows[0], strict=True))
+    assert got["food USDA (unsafe from)"] == "unknown"
+    assert got["food CDC (unsafe from)"] == "unknown"

@@ -1,10 +1,11 @@
-"""Systems from parts: the paper's Table II costs and the string scaling, by hand."""
+"""Systems from parts: the paper's Table II costs and the string scaling, by hand, and what
+a sized scenario keeps of the scenario."""
 
 from __future__ import annotations
 
 import pytest
 
-from resilient_hems.config import ScenarioConfig
+from resilient_hems.config import ConfigError, ScenarioConfig
 from resilient_hems.systems import PAPER_SIZES, System
 
 
@@ -28,3 +29,17 @@ def test_two_strings_double_every_battery_quantity():
     assert b.charge_limit == pytest.approx(1620.0)
     assert b.discharge_limit == pytest.approx(1689.0)
     assert b.voltage_v == 24.0 and cfg.pv.n_panels == 3
+
+
+def test_a_system_keeps_the_scenarios_reading_of_the_battery_limits():
+    per_step = ScenarioConfig().updated(battery={"rate_basis": "energy_per_step_wh"})
+    cfg = PAPER_SIZES["E"].apply(per_step)
+    assert cfg.battery.rate_basis.value == "energy_per_step_wh"
+    assert cfg.battery.charge_wh_per_step(600) == pytest.approx(2 * 810.0)
+    assert cfg.pv.n_panels == 5 and cfg.battery.capacity_wh == 10800.0
+    assert PAPER_SIZES["E"].apply(ScenarioConfig()).battery.rate_basis.value == "power_w"
+
+
+def test_a_system_that_is_no_valid_scenario_names_the_size():
+    with pytest.raises(ConfigError, match=r"size huge \(500 panels, 1 battery strings\)"):
+        System("huge", 500, 1).apply(ScenarioConfig())

@@ -26,11 +26,14 @@ class BaselineController:
     """Thermostat + charge controller. Keeps the thermostat's latch between steps.
 
     It judges what the battery can deliver with the controller's model of the house (the
-    plant's truth is not the controller's to read); the thermostat's band is the model's."""
+    plant's truth is not the controller's to read); the thermostat's band is the model's.
+    ``charges_when_shed``: PV charges the battery in a step whose loads are all shed (the
+    paper's rule as printed; REPRODUCTION.md, interpretation 12)."""
 
     model: ControllerModel
     name: str = "baseline"
     wants_cooling: int = 0
+    charges_when_shed: bool = True
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
         m = self.model
@@ -48,7 +51,8 @@ class BaselineController:
             float("inf"), obs.e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
         )
         if load > available:
-            return Command(u_fr=0, u_s=0, charge=int(pv > 0), discharge=0)
+            return Command(u_fr=0, u_s=0, charge=int(pv > 0 and self.charges_when_shed),
+                           discharge=0)
         return Command(
             u_fr=self.wants_cooling, u_s=u_s, charge=int(pv > load), discharge=int(pv < load)
         )

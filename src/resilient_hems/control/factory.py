@@ -20,8 +20,6 @@ from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
 from resilient_hems.control.mpc.faulty import failing
-from resilient_hems.control.mpc.hybrid import solve_hybrid
-from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import ControllerModel, controller_model
 from resilient_hems.control.supervisor import Supervisor
 
@@ -38,6 +36,8 @@ class Variant:
 
 VARIANTS = MappingProxyType({v.name: v for v in (
     Variant("baseline", "baseline", {}, "the paper's rule-based controller (section III-C)"),
+    Variant("baseline_no_charge_when_shed", "baseline", {"baseline_charges_when_shed": False},
+            "the baseline without PV charging while every load is shed (interpretation 12)"),
     Variant("mpc", "mpc", {}, "the default MPC: priority weights, losses in the model, DP"),
     Variant("mpc_lossless", "mpc", {"controller_model": "paper"},
             "priority weights, the paper's lossless controller model"),
@@ -64,21 +64,36 @@ def variant(kind: str) -> Variant:
     return VARIANTS[kind]
 
 
-def variant_config(cfg: ScenarioConfig, kind: str) -> ScenarioConfig:
-    """The scenario as variant ``kind`` runs it (its controller overrides applied)."""
+@dataclass(frozen=True)
+class VariantRun:
+    """A scenario as one controller variant runs it: the variant, and the scenario with the
+    variant's ``[controller]`` overrides applied. :func:`resolve` makes one, the only place
+    the overrides are applied; what builds a controller, runs a scenario or keys a stored
+    run takes it as it is."""
+
+    variant: Variant
+    config: ScenarioConfig
+
+    @property
+    def name(self) -> str:
+        return self.variant.name
+
+
+def resolve(cfg: ScenarioConfig, kind: str) -> VariantRun:
+    """``cfg`` as variant ``kind`` runs it; a ValueError naming the known ones for a name
+    that is not registered."""
     v = variant(kind)
-    return cfg.updated(controller=v.overrides) if v.overrides else cfg
+    return VariantRun(v, cfg.updated(controller=v.overrides) if v.overrides else cfg)
 
 
-def make_controller(cfg: ScenarioConfig, kind: str, solve: SolveFactory | None = None
-                    ) -> Controller:
-    """A fresh controller of variant ``kind`` behind its supervisor (no state carried over
+def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Controller:
+    """A fresh controller of the run's variant behind its supervisor (no state carried over
     from another run). ``solve`` replaces the MPC's solver; solver faults of
-    ``cfg.faults`` wrap whichever solve it gets."""
-    v = variant(kind)
-    cfg = variant_config(cfg, kind)
+    ``run.config.faults`` wrap whichever solve it gets."""
+    cfg = run.config
     model = controller_model(cfg)
-    inner = BaselineController(model) if v.kind == "baseline" else _mpc(cfg, model, solve)
+    inner = (BaselineController(model, charges_when_shed=cfg.controller.baseline_charges_when_shed)
+             if run.variant.kind == "baseline" else _mpc(cfg, model, solve))
     return Supervisor(
         inner=inner,
         model=model,
@@ -88,13 +103,12 @@ def make_controller(cfg: ScenarioConfig, kind: str, solve: SolveFactory | None =
     )
 
 
-def cold_solve(cfg: ScenarioConfig, kind: str) -> Solve:
-    """The solver of MPC variant ``kind`` without the closed loop's warm start, for
+def cold_solve(run: VariantRun) -> Solve:
+    """The solver of an MPC variant's run without the closed loop's warm start, for
     horizons that do not follow each other (the bench's samples)."""
-    if variant(kind).kind != "mpc":
-        raise ValueError(f"controller {kind!r} has no solver")
-    cfg = variant_config(cfg, kind)
-    return _default_solve(cfg, controller_model(cfg), warm=False)
+    if run.variant.kind != "mpc":
+        raise ValueError(f"controller {run.name!r} has no solver")
+    return _default_solve(run.config, controller_model(run.config), warm=False)
 
 
 def _default_solve(cfg: ScenarioConfig, model: ControllerModel, warm: bool = True) -> Solve:
@@ -102,6 +116,10 @@ def _default_solve(cfg: ScenarioConfig, model: ControllerModel, warm: bool = Tru
     if c.solver in ("dp", "dp_numpy"):
         grid = DPGrid(kernel="numpy") if c.solver == "dp_numpy" else DPGrid()
         return WarmDP(model, grid) if warm else partial(solve_dp, model, grid=grid)
+    # HiGHS only when a variant asks for it: the CLI imports this registry for its help
+    from resilient_hems.control.mpc.hybrid import solve_hybrid
+    from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
+
     milp = MILPSolver(
         model, MILPOptions(mip_rel_gap=c.mip_rel_gap, time_limit_s=c.time_limit_s,
                            threads=c.threads)

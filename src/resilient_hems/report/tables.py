@@ -1,30 +1,34 @@
 """The results table of a set of runs, as rows of text: printed by the CLI and written as
 ``table.md``. The paper's numbers appear beside ours only for the paper's own scenario.
-The food columns say "safe", "safe so far" (a spell is still open at the end of the run)
-or "no" with the local time it first failed: USDA, above 4.4 degC for more than 2 h; CDC
-(the paper's rule), 4 h or more without power."""
+The food columns say "safe", "safe so far" (time above the limit or without power was
+still adding up when the run ended), "no" with the local time it first failed, or
+"unknown" where a run holds no verdict (never "safe" for want of data): USDA, more than 2 h
+in all above 40 degF (4.444 degC); CDC (the paper's rule), 4 h or more in all without
+power (``food_safety.py``)."""
 
 from __future__ import annotations
 
 from typing import Any
 
-DEGRADED = ("previous_plan", "fallback", "safe_default")
-"""Sources of a step that no fresh plan (or the baseline itself) commanded."""
+from resilient_hems.messages import DEGRADED_SOURCES
 
-
-_OPEN_AT_END = {"usda": "food_usda_open_at_end", "cdc": "fridge_not_served_open_at_end"}
+_OPEN_AT_END = {"usda": "food_usda_open_at_end", "cdc": "food_cdc_open_at_end"}
 """The flag of a spell still open when the run ends: a "safe" verdict is then provisional."""
 
 
 def _food(m: dict[str, Any], rule: str) -> str:
-    if m.get(f"food_safe_{rule}", True):
+    safe = m.get(f"food_safe_{rule}")
+    if safe is None:
+        return "unknown"
+    if safe:
         return "safe" + (" so far" if m.get(_OPEN_AT_END[rule]) else "")
     since = str(m.get(f"food_unsafe_since_{rule}") or "")
     return f"no, {since[5:16].replace('T', ' ')}" if since else "no"
 
 
 def _degraded(m: dict[str, Any]) -> str:
-    parts = [f"{src} {m[f'{src}_steps']}" for src in DEGRADED if m.get(f"{src}_steps")]
+    parts = [f"{src} {m[f'{src}_steps']}" for src in DEGRADED_SOURCES
+             if m.get(f"{src}_steps")]
     if m.get("estimated_state_steps"):
         parts.append(f"estimated state {m['estimated_state_steps']}")
     return ", ".join(parts) or "0"

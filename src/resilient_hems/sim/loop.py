@@ -21,7 +21,7 @@ from resilient_hems.forecast.faulty import FaultyForecaster
 from resilient_hems.forecast.perfect import PerfectForecaster
 from resilient_hems.sim.faults import FaultySensors
 from resilient_hems.sim.plant import Plant, SimulatedPlant
-from resilient_hems.sim.record import FrameSink, Sink, check_schema, step_record
+from resilient_hems.sim.record import FrameSink, Sink, step_record
 
 Progress = Callable[[int, int], None]
 
@@ -62,7 +62,8 @@ def run_closed_loop(
     progress: Progress | None = None,
     sink: FrameSink | None = None,
 ) -> pd.DataFrame:
-    """Simulate ``exo.n_steps`` steps of the scenario; the run's time series."""
+    """Simulate ``exo.n_steps`` steps of the scenario; the run's time series (its schema is
+    checked where it is consumed, :func:`resilient_hems.metrics.run_metrics`, once a run)."""
     plant: Plant = SimulatedPlant.of(cfg, exo)
     forecaster: Forecaster = PerfectForecaster(exo, cfg.controller.horizon_steps)
     if cfg.faults.active:
@@ -70,7 +71,4 @@ def run_closed_loop(
         forecaster = FaultyForecaster(forecaster, cfg.faults)
     sink = FrameSink() if sink is None else sink
     run_loop(plant, forecaster, controller, SimClock(exo.times[:exo.n_steps]), sink, progress)
-    try:
-        return check_schema(sink.frame())
-    except ValueError as err:
-        raise RuntimeError(f"closed loop: {err}") from None
+    return sink.frame()

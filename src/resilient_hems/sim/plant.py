@@ -1,6 +1,6 @@
 """The plant: the simulated truth that applied commands act on, paper eqs. (13)-(17).
 
-Two choices the paper leaves open are made here and documented in REPRODUCTION.md:
+Three choices the paper leaves open are made here and documented in REPRODUCTION.md:
 
 * The battery sits on the DC bus, so whenever the house draws more than PV delivers the
   battery supplies the deficit if it can (a charge controller cannot stop that without
@@ -11,6 +11,12 @@ Two choices the paper leaves open are made here and documented in REPRODUCTION.m
   an inverter at its low-voltage disconnect does, and exactly the paper's baseline rule of
   energising the loads only if the combined demand is covered), ``shed_secondary`` sheds
   the secondary circuit first and keeps the fridge if that alone can be supplied.
+* Whether the fridge *could* have had power in a step (``fridge_power_available``, what
+  the food-safety CDC rule counts, :mod:`resilient_hems.food_safety`) is decided whatever
+  was commanded: not when the AC bus was down (a brown-out shortfall), nor when PV plus
+  what the battery can deliver would not have run the compressor alone (so a fridge shed
+  in a shortfall had none). A controller that keeps the fridge idle with that energy
+  there has chosen to; the fridge had power to hand.
 """
 
 from __future__ import annotations
@@ -64,6 +70,8 @@ class StepResult:
     fridge_on: int  # compressor actually powered
     secondary_on: int
     shortfall: int  # the commanded loads could not all be supplied
+    # the fridge could have had power: the AC bus up and the energy for it alone there
+    fridge_power_available: int
     house_load_wh: float  # DC energy drawn by the inverter, (E_fr + E_s)/eta_inv
     pv_used_wh: float
     pv_spilled_wh: float
@@ -154,6 +162,9 @@ def plant_step(
     )
     fr, s, load = _served(cmd, secondary_wh, p)
     short = int(load > available + 1e-9)
+    bus_down = short and p.shortfall is Shortfall.BROWNOUT
+    fridge_alone_wh = p.fridge.energy_on_wh / p.eta_inverter
+    could_run = int(not bus_down and fridge_alone_wh <= available + 1e-9)
     if short:
         keep_fridge = p.shortfall is Shortfall.SHED_SECONDARY
         fr, s, load = _served(Command(u_fr=cmd.u_fr * keep_fridge, u_s=0), secondary_wh, p)
@@ -177,6 +188,7 @@ def plant_step(
         fridge_on=fr,
         secondary_on=s,
         shortfall=short,
+        fridge_power_available=could_run,
         house_load_wh=load,
         pv_used_wh=pv_used,
         pv_spilled_wh=pv_wh - pv_used,

@@ -48,6 +48,8 @@ class Col(StrEnum):
     PLANT_FRIDGE_ON = "plant_fridge_on"  # compressor actually powered
     PLANT_SECONDARY_ON = "plant_secondary_on"
     PLANT_SHORTFALL = "plant_shortfall"  # the commanded loads could not all be supplied
+    # 1: the fridge could have had power (AC bus up, energy for it alone; sim/plant.py)
+    PLANT_FRIDGE_POWER_AVAILABLE = "plant_fridge_power_available"
     PLANT_HOUSE_LOAD_WH = "plant_house_load_wh"  # DC energy drawn by the inverter [Wh]
     PLANT_PV_USED_WH = "plant_pv_used_wh"
     PLANT_PV_SPILLED_WH = "plant_pv_spilled_wh"
@@ -60,7 +62,7 @@ class Col(StrEnum):
 
 
 _INT = {Col.CMD_U_FR, Col.CMD_U_S, Col.CMD_CHARGE, Col.CMD_DISCHARGE, Col.PLANT_FRIDGE_ON,
-        Col.PLANT_SECONDARY_ON, Col.PLANT_SHORTFALL}
+        Col.PLANT_SECONDARY_ON, Col.PLANT_SHORTFALL, Col.PLANT_FRIDGE_POWER_AVAILABLE}
 _TEXT = {Col.SOURCE, Col.SOLVE_STATUS}
 DTYPES: dict[Col, str] = {
     c: "string" if c in _TEXT else "int64" if c in _INT else "float64" for c in Col
@@ -84,7 +86,8 @@ def step_record(obs: Observation, decision: Decision, step: PlantStep) -> StepRe
         cmd.u_fr, cmd.u_s, cmd.charge, cmd.discharge, cmd.rate,
         decision.source.value, decision.status_text, decision.solve_time_s, decision.gap,
         decision.objective,
-        res.fridge_on, res.secondary_on, res.shortfall, res.house_load_wh, res.pv_used_wh,
+        res.fridge_on, res.secondary_on, res.shortfall, res.fridge_power_available,
+        res.house_load_wh, res.pv_used_wh,
         res.pv_spilled_wh, res.charge_wh, res.discharge_wh, res.t_fr_c, res.e_bat_wh,
         res.secondary_on * step.secondary_demand_wh, step.fridge_energy_wh,
     )

@@ -1,9 +1,10 @@
 """One scenario, one controller variant, one run: the unit task of every study.
 
-:func:`run_scenario` is a pure function of picklable inputs (a configuration, a variant
-name, optionally a weather frame) with no module-level state: it builds the exogenous
-series, the controller and the simulated house itself, so it can run in any worker process
-(``hems simulate``, ``hems reproduce`` and the sweeps all call it).
+:func:`run_scenario` is a pure function of picklable inputs (a scenario as one variant
+runs it, from ``control.factory.resolve``, and optionally a weather frame) with no
+module-level state: it builds the exogenous series, the controller and the simulated house
+itself, so it can run in any worker process (``hems simulate``, ``hems reproduce`` and the
+sweeps all call it).
 """
 
 from __future__ import annotations
@@ -14,10 +15,8 @@ from typing import Any
 
 import pandas as pd
 
-from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import make_controller, variant_config
+from resilient_hems.control.factory import VariantRun, make_controller
 from resilient_hems.exogenous import Exogenous, build_exogenous
-from resilient_hems.food_safety import FoodSafetyRules
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import Progress, run_closed_loop
 from resilient_hems.sim.record import FrameSink, ParquetSink
@@ -32,24 +31,23 @@ class RunResult:
 
 
 def run_scenario(
-    config: ScenarioConfig,
-    controller_kind: str,
+    run: VariantRun,
     weather: pd.DataFrame | None = None,
     *,
     exogenous: Exogenous | None = None,
     progress: Progress | None = None,
     parquet: Path | None = None,
 ) -> RunResult:
-    """Simulate ``config`` with the controller variant ``controller_kind`` (a name of
-    ``control.factory.VARIANTS``) on ``weather`` (default: the configuration's).
+    """Simulate ``run`` (a scenario as one controller variant runs it:
+    ``control.factory.resolve(config, name)``) on ``weather`` (default: the
+    configuration's).
 
     ``exogenous`` reuses series already built from the same configuration and weather;
     ``parquet`` also writes the records to that file as the run goes."""
-    cfg = variant_config(config, controller_kind)
+    cfg = run.config
     exo = build_exogenous(cfg, weather) if exogenous is None else exogenous
     sink = FrameSink() if parquet is None else ParquetSink(parquet)
-    ts = run_closed_loop(cfg, make_controller(cfg, controller_kind), exo, progress, sink)
+    ts = run_closed_loop(cfg, make_controller(run), exo, progress, sink)
     sim = cfg.simulation
-    food = FoodSafetyRules(**cfg.food_safety.model_dump())
     return RunResult(ts, run_metrics(ts, sim.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c,
-                                     food=food))
+                                     food=cfg.food_safety.rules()))

@@ -2,7 +2,8 @@
 every PV + battery size with every controller, resiliency against system cost, and the
 paper's claim that the baseline needs twice the cost for the MPC's resiliency on system A.
 
-Each run is ``run_scenario(sized_config(cfg, system), controller)`` in a worker process
+Each run is ``run_scenario(resolve(system.apply(cfg), controller))`` (:func:`sizing_runs`;
+the same sized scenario as ``hems resilience`` builds, ``System.apply``) in a worker process
 (:func:`~resilient_hems.studies.workers.process_pool`, MPC runs first: they take about a
 minute a week, the baseline a few seconds). A finished run leaves, in ``out/runs/``, its
 time series and then its marker ``<size>_<controller>.json`` (the configuration as TOML
@@ -21,6 +22,7 @@ import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +30,12 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
-from resilient_hems.control.factory import VARIANTS, variant_config
+from resilient_hems.control.factory import VARIANTS, VariantRun, resolve
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.report.tables import markdown
 from resilient_hems.results import (
     inputs_hash,
+    prepare_output_dir,
     provenance,
     write_atomic,
     write_json,
@@ -95,17 +98,18 @@ class SizingRun:
     def key(self) -> str:
         return f"{self.size}_{self.controller}"
 
+    @cached_property
+    def scenario(self) -> VariantRun:
+        """The sized scenario as the controller variant runs it."""
+        return resolve(self.config, self.controller)
 
-def sized_config(cfg: ScenarioConfig, system: System) -> ScenarioConfig:
-    """``cfg`` with ``system``'s PV and battery, keeping ``cfg``'s battery-limit reading.
 
-    :meth:`System.apply` writes ``rate_basis = "power_w"``; the study keeps the scenario's
-    own ``battery.rate_basis`` so that ``--config examples/battery_limits_per_step.toml``
-    (REPRODUCTION.md, interpretation 3) is honoured and not silently undone. For the
-    default scenario this is exactly ``system.apply(cfg)``. The limits themselves scale
-    with the number of strings under either reading (0.15 C and 844.5 per 5400 Wh string).
-    """
-    return system.apply(cfg).updated(battery={"rate_basis": cfg.battery.rate_basis.value})
+def sizing_runs(cfg: ScenarioConfig, sizes: Mapping[str, System],
+                controllers: Sequence[str]) -> list[SizingRun]:
+    """Every size with every controller, in that order: ``cfg`` sized by
+    :meth:`System.apply` (its battery-limit reading kept)."""
+    return [SizingRun(name, kind, system.apply(cfg))
+            for name, system in sizes.items() for kind in controllers]
 
 
 def check_choices(sizes: Mapping[str, System], controllers: Sequence[str]) -> None:
@@ -174,13 +178,13 @@ def reusable_metrics(out: Path, run: SizingRun) -> dict[str, Any] | None:
 
 
 def _run_toml(run: SizingRun) -> str:
-    return to_toml(variant_config(run.config, run.controller))
+    return to_toml(run.scenario.config)
 
 
 def execute_run(out: Path, run: SizingRun, progress: Progress | None = None) -> dict[str, Any]:
     """Simulate ``run``, write its time series and then its marker; return its metrics."""
     exo = build_exogenous(run.config)
-    result = run_scenario(run.config, run.controller, exogenous=exo, progress=progress)
+    result = run_scenario(run.scenario, exogenous=exo, progress=progress)
     metrics = {**result.metrics, **run_derived_metrics(result.timeseries, run.config),
                "inputs_sha256": inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh)}
     marker, series = _paths(out, run)
@@ -277,9 +281,10 @@ def claim_lines(claim: Mapping[str, Any]) -> list[str]:
 
 
 def _food(safe: Any, since: Any) -> str:
-    """"safe", or the local time from which the food counts as unsafe ("09-12 03:30")."""
+    """"safe", the local time from which the food counts as unsafe ("09-12 03:30"), or
+    "unknown" for a run without a verdict (never "safe" for want of data)."""
     if safe is None:
-        return ""
+        return "unknown"
     if safe:
         return "safe"
     text = str(since or "")
@@ -336,7 +341,7 @@ def run_sizing(
     ----------
     cfg : ScenarioConfig
         The scenario; its PV and battery sections are replaced by each size's
-        (:func:`sized_config`), everything else (period, weather, loads, battery-limit
+        (:meth:`System.apply`), everything else (period, weather, loads, battery-limit
         reading, controller settings) is kept.
     out : pathlib.Path
         Results folder (created).
@@ -357,12 +362,13 @@ def run_sizing(
     Raises
     ------
     ValueError
-        On an empty or unknown choice of sizes or controllers.
+        On an empty or unknown choice of sizes or controllers; ``ConfigError`` for a size
+        that is not a valid scenario, ``OutputError`` for an ``out`` that cannot be a
+        folder (both ValueErrors).
     """
     check_choices(sizes, controllers)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = [SizingRun(name, kind, sized_config(cfg, system))
-            for name, system in sizes.items() for kind in controllers]
+    prepare_output_dir(out)
+    runs = sizing_runs(cfg, sizes, controllers)
     n = cfg.simulation.n_steps
     bars = {} if progress is None else {r.key: progress(f"{r.size} {r.controller}", n)
                                         for r in runs}

@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import SolveFactory, make_controller, variant
+from resilient_hems.control.factory import SolveFactory, VariantRun, make_controller, variant
 from resilient_hems.control.mpc.dp import DPGrid, solve_dp
-from resilient_hems.control.mpc.dpgrid import full_windows
+from resilient_hems.control.mpc.dp.grid import full_windows
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
@@ -99,13 +99,21 @@ class ReferenceSolve:
 
 @dataclass(frozen=True)
 class CaseSpec:
-    """One closed loop: a scenario, a controller, and (optionally) a DP grid override."""
+    """One closed loop: a scenario as a controller variant runs it
+    (``control.factory.resolve``), and (optionally) a DP grid override."""
 
     name: str
-    cfg: ScenarioConfig
-    controller: str  # a variant of control.factory.VARIANTS
+    run: VariantRun
     grid: DPGrid | None = None  # replaces the MPC's solve by solve_dp on this grid
     reference: ReferenceSettings | None = None  # with grid: the reference solve below
+
+    @property
+    def cfg(self) -> ScenarioConfig:
+        return self.run.config
+
+    @property
+    def controller(self) -> str:
+        return self.run.name
 
 
 def run_case(spec: CaseSpec, progress: Progress | None = None,
@@ -116,7 +124,7 @@ def run_case(spec: CaseSpec, progress: Progress | None = None,
         exo = build_exogenous(spec.cfg)
     inputs_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    controller = make_controller(spec.cfg, spec.controller, _solve_factory(spec))
+    controller = make_controller(spec.run, _solve_factory(spec))
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     ts = run_closed_loop(spec.cfg, controller, exo, progress)
@@ -142,7 +150,10 @@ def _worker_main(argv: list[str]) -> int:
     """Entry point of a case process: ``python -m resilient_hems.studies.bench.cases SPEC OUT``
     (pickled CaseSpec in, pickled result out; progress lines on stderr)."""
     payload = pickle.loads(Path(argv[0]).read_bytes())
-    spec = CaseSpec(**{**payload, "cfg": ScenarioConfig.model_validate(payload["cfg"])})
+    # the scenario came resolved for its variant (run_case_isolated): not resolved again
+    run = VariantRun(variant(payload.pop("controller")),
+                     ScenarioConfig.model_validate(payload.pop("cfg")))
+    spec = CaseSpec(**payload, run=run)
     every = max(spec.cfg.simulation.n_steps // 100, 1)
 
     def report(k: int, total: int) -> None:
@@ -170,7 +181,7 @@ def run_case_isolated(spec: CaseSpec, progress: Progress | None = None) -> dict[
         spec_path, out_path = Path(tmp) / "spec.pkl", Path(tmp) / "result.pkl"
         # the scenario goes as plain data and is validated again in the child
         payload = {"name": spec.name, "cfg": spec.cfg.model_dump(mode="json"),
-                   "controller": variant(spec.controller).kind, "grid": spec.grid,
+                   "controller": spec.controller, "grid": spec.grid,
                    "reference": spec.reference}
         spec_path.write_bytes(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
         cmd = [sys.executable, "-m", "resilient_hems.studies.bench.cases", str(spec_path),
@@ -250,7 +261,8 @@ def dp_grid_record(spec: CaseSpec) -> dict[str, Any] | None:
 def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
     """Timings, gaps, counts and closed-loop metrics of one case."""
     cfg, ts = spec.cfg, run["ts"]
-    m = run_metrics(ts, cfg.simulation.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c)
+    m = run_metrics(ts, cfg.simulation.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c,
+                    food=cfg.food_safety.rules())
     src = ts["source"].astype(str)
     solved = (~src.isin(["baseline", "safe_default"])).to_numpy()
     times = ts.loc[solved, "solve_time_s"].to_numpy(dtype=float)

@@ -6,8 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
-from resilient_hems.control.mpc.dp import DPGrid
-from resilient_hems.control.mpc.refine import DEFAULT_REFINE, RefineGrid
+from resilient_hems.control.mpc.dp import DEFAULT_REFINE, DPGrid, RefineGrid
 from resilient_hems.sim.loop import Progress
 from resilient_hems.systems import PAPER_SIZES
 

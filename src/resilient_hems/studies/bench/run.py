@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import variant_config
+from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.dp import warm_up_kernels
-from resilient_hems.control.mpc.dpcore import compiled
+from resilient_hems.control.mpc.dp.passes import compiled
 from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.sim.loop import Progress
@@ -96,12 +96,12 @@ def run_bench(
     for name in MPC_CASES:
         if name in SYSTEMS and name in opts.cases:
             days = float(min(opts.days, SYSTEM_DAYS.get(name, opts.days)))
-            specs.append(CaseSpec(name, main_cfg.updated(**SYSTEMS[name],
-                                                         simulation={"days": days}), "mpc"))
+            sized = main_cfg.updated(**SYSTEMS[name], simulation={"days": days})
+            specs.append(CaseSpec(name, resolve(sized, "mpc")))
         elif name in opts.cases:
-            specs.append(CaseSpec(name, variant_config(main_cfg, name), name))
+            specs.append(CaseSpec(name, resolve(main_cfg, name)))
     if "baseline" in opts.cases:
-        specs.append(CaseSpec("baseline", main_cfg, "baseline"))
+        specs.append(CaseSpec("baseline", resolve(main_cfg, "baseline")))
     runs: dict[str, tuple[CaseSpec, dict[str, Any]]] = {}
     comparisons: dict[str, Any] = {}
     every_by_case: dict[str, Any] = {}
@@ -160,14 +160,14 @@ def run_bench(
 
     if "quality" in opts.cases:
         cfg1 = base.updated(simulation={"days": 1.0})
-        ship_spec = CaseSpec("mpc_1day", cfg1, "mpc")
+        ship_spec = CaseSpec("mpc_1day", resolve(cfg1, "mpc"))
         if opts.days == 1 and "mpc" in runs:
             ship = runs["mpc"][1]
         else:
             ship = run(ship_spec)
             quality_cases.append(ship["summary"])
         settings = ReferenceSettings(opts.ref_gap, opts.ref_loop_limit_s, opts.threads)
-        ref_spec = CaseSpec("mpc_1day_reference", cfg1, "mpc", grid=FINE_GRID,
+        ref_spec = CaseSpec("mpc_1day_reference", resolve(cfg1, "mpc"), grid=FINE_GRID,
                             reference=settings if opts.reference == "milp" else None)
         ref = run(ref_spec)
         quality_cases.append(ref["summary"])

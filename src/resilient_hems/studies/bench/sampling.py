@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import cold_solve
+from resilient_hems.control.factory import cold_solve, resolve
 from resilient_hems.control.mpc.controller import Solve
 from resilient_hems.control.mpc.dp import solve_dp
 from resilient_hems.control.mpc.milp import MILPOptions, MILPSolver
@@ -91,7 +91,7 @@ def lp_relaxation(model: ControllerModel, inp: HorizonInputs) -> SolveRecord:
 
 def _numpy_solve(cfg: ScenarioConfig) -> Solve:
     """The solver before the compiled kernels, cold, for the scenario's weights and model."""
-    return cold_solve(cfg.updated(controller={"solver": "dp_numpy"}), "mpc")
+    return cold_solve(resolve(cfg.updated(controller={"solver": "dp_numpy"}), "mpc"))
 
 
 def solve_sample(model: ControllerModel, inp: HorizonInputs, shipped: Solve, opts: BenchOptions,
@@ -168,7 +168,7 @@ def compare_on_sample(
     cfg, ts = spec.cfg, run["ts"]
     model = controller_model(cfg)
     # sampled horizons do not follow each other: no warm start from the previous sample
-    shipped = cold_solve(cfg, "mpc")
+    shipped = cold_solve(spec.run)
     steps = list(range(0, len(ts), opts.sample_every))
     recs, samples = _solve_steps(model, exo, ts, steps, shipped, opts, methods, progress,
                                  _numpy_solve(cfg))
@@ -214,7 +214,7 @@ def quality_check(
     step_pp = 100.0 / wanted if wanted else 0.0
     sec_tol = max(1.0, step_pp) + 1e-9
     model = controller_model(cfg1)
-    solver = cold_solve(cfg1, "mpc")
+    solver = cold_solve(resolve(cfg1, "mpc"))
     ts = shipped["ts"]
     steps = list(range(0, len(ts), opts.quality_every))
     recs, samples = _solve_steps(model, exo, ts, steps, solver, opts, (), progress)
