@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from resilient_hems.cli import app
@@ -42,9 +44,35 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, toml, needle):
 
 
 def test_unknown_controller_is_rejected():
+    from resilient_hems.control.factory import VARIANTS
+
     res = runner.invoke(app, ["simulate", "--controller", "fuzzy"])
     assert res.exit_code == 2
-    assert "choose one of baseline, mpc" in res.output
+    assert f"choose one of {', '.join(VARIANTS)}" in " ".join(res.output.split())
+    assert "Traceback" not in res.output
+
+
+def test_simulate_help_lists_every_registered_controller():
+    """The help is the registry, not a list typed beside it (issue 18)."""
+    from resilient_hems.control.factory import VARIANTS
+
+    res = runner.invoke(app, ["simulate", "--help"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    words = set(re.findall(r"[\w]+", res.output))
+    assert not [name for name in VARIANTS if name not in words]
+
+
+def test_masters_is_its_own_command_and_size_is_gone():
+    """Masters' procedure is ``hems masters``: ``hems size`` was one letter from
+    ``hems sizing``, a different command (issue 18); no alias is kept."""
+    res = runner.invoke(app, ["masters", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["panels_parallel"] == 3
+    gone = runner.invoke(app, ["size", "--json"])
+    assert gone.exit_code == 2
+    assert "No such command" in gone.output
+    commands = typer.main.get_command(app).commands
+    assert {"masters", "sizing"} <= set(commands) and "size" not in commands
 
 
 def test_reproduce_one_day_writes_everything_and_resumes(tmp_path):
@@ -106,33 +134,45 @@ def test_progress_in_a_log_is_plain_lines_throttled_with_time_left(capsys, monke
 
 
 def test_kernels_says_which_kernels_run_and_where() -> None:
+    from pathlib import Path
+
+    from resilient_hems.control.mpc.dp import passes
+
     res = runner.invoke(app, ["kernels"])
     assert res.exit_code == 0, res.output
     lines = dict(line.split(": ", 1) for line in res.stdout.splitlines())
-    assert lines["kernels"].startswith("built ahead of time")
-    assert lines["module"].endswith(".so") or lines["module"].endswith(".pyd")
-    assert "backward_2d 2" in lines["signatures built"]  # float32 and float64 values
+    assert lines["kernels"] == "the C extension, built with the package"
+    module = Path(lines["module"])
+    assert module.parent == Path(passes.__file__).parent
+    assert module.name.startswith("_ckernels.") and module.suffix in (".so", ".pyd")
+    assert lines["entry points"] == ("reachable_rows, backward_2d, forward_2d, backward_1d, "
+                                     "forward_1d, rollout")
+
+
+NO_C = ("import sys; sys.modules['resilient_hems.control.mpc.dp._ckernels'] = None; "
+        "from resilient_hems.cli import main; main()")
 
 
 @pytest.mark.parametrize(("env", "rc", "needle"), [
-    ({"HEMS_KERNEL_CACHE": "{file}/kernels"},
-     0, "kernels: numba's JIT: the ahead-of-time build failed (cannot create the kernel cache"),
-    ({"HEMS_KERNEL_CACHE": "{file}/kernels", "HEMS_KERNELS": "aot"},
-     2, "error: the DP kernels could not be built ahead of time: cannot create"),
+    ({"HEMS_KERNELS": "jit"}, 0, "kernels: numba's JIT, chosen by HEMS_KERNELS=jit"),
+    ({"NO_C": "1"}, 0, "kernels: numba's JIT: its C extension is not built (pip install -e ."),
+    ({"NO_C": "1", "HEMS_KERNELS": "aot"}, 2,
+     "error: the DP kernels cannot run compiled ahead of time: its C extension is not built"),
     ({"HEMS_KERNELS": "fast"}, 2, "error: HEMS_KERNELS must be 'aot' or 'jit', got 'fast'"),
 ])
-def test_kernels_that_cannot_be_built_are_told_in_a_line(tmp_path, env, rc, needle) -> None:
+def test_kernels_that_cannot_run_in_c_are_told_in_a_line(env, rc, needle) -> None:
     import os
     import subprocess
     import sys
 
-    blocker = tmp_path / "a_file"
-    blocker.write_text("")
-    env = {k: v.format(file=blocker) for k, v in env.items()}
-    out = subprocess.run([sys.executable, "-m", "resilient_hems.cli", "kernels"],
-                         env={**os.environ, "COLUMNS": "300", **env}, capture_output=True,
-                         text=True)
+    args = ["-c", NO_C, "kernels"] if env.pop("NO_C", None) else ["-m", "resilient_hems.cli",
+                                                                   "kernels"]
+    base = {k: v for k, v in os.environ.items() if k != "HEMS_KERNELS"}
+    out = subprocess.run([sys.executable, *args], env={**base, "COLUMNS": "300", **env},
+                         capture_output=True, text=True)
     text = out.stdout + out.stderr
     assert out.returncode == rc, text
     assert needle in " ".join(text.split()), text
     assert "Traceback" not in text
+    if rc == 2:
+        assert len([ln for ln in text.splitlines() if ln.strip()]) == 1, text

@@ -169,7 +169,7 @@ def test_the_sensitivity_shows_what_decides(real):
 
 
 def test_cli_json_prints_the_counts():
-    res = CliRunner().invoke(app, ["size", "--method", "masters", "--json"])
+    res = CliRunner().invoke(app, ["masters", "--json"])
     assert res.exit_code == 0, res.output
     got = json.loads(res.stdout)
     assert {k: got[k] for k in PAPER_RESULT} == {"panels_series": 1, "panels_parallel": 3,
@@ -179,12 +179,11 @@ def test_cli_json_prints_the_counts():
 
 
 @pytest.mark.parametrize(("args", "needle"), [
-    (["--method", "homer"], "--method: 'homer' is not known; choose from masters"),
     (["--loads", "fridge,pool"], "--loads: 'pool' is not known"),
     (["--rounding", "down"], "--rounding: 'down' is not known"),
 ])
 def test_cli_bad_option_exit_2(args, needle):
-    res = CliRunner().invoke(app, ["size", *args])
+    res = CliRunner().invoke(app, ["masters", *args])
     assert res.exit_code == 2
     assert needle in res.output
     assert "Traceback" not in res.output

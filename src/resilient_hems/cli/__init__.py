@@ -21,13 +21,13 @@ from resilient_hems.cli import resilience, sizing
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
-    err_console,
     note,
     out_console,
     progress_bars,
     user_errors,
 )
 from resilient_hems.config import ScenarioConfig, load_config, parse_config, to_toml
+from resilient_hems.control.factory import VARIANTS, variant
 from resilient_hems.results import check_output_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
@@ -113,11 +113,15 @@ def with_overrides(cfg: ScenarioConfig, inject: str, fill: bool, weather: Path |
     return parse_config(data, "the command line")
 
 
+CONTROLLER_HELP = (f"a controller variant: {', '.join(VARIANTS)} (the registry in "
+                   "control/factory.py says what each is)")
+"""``--controller``'s help: every registered variant, from the registry."""
+
+
 @app.command()
 def simulate(
     config: ConfigOpt = None,
-    controller: Annotated[str, typer.Option(
-        help="a controller variant: baseline, mpc, mpc_lossless, mpc_paper, mpc_hybrid")] = "mpc",
+    controller: Annotated[str, typer.Option(help=CONTROLLER_HELP)] = "mpc",
     out: Annotated[Path, typer.Option(help="results folder")] = Path("results/simulate"),
     inject: Annotated[
         str, typer.Option(help="faults, e.g. solver_failure_rate=0.1,sensor_dropout_rate=0.05 "
@@ -127,14 +131,13 @@ def simulate(
     weather: Annotated[Path | None, typer.Option(help="weather CSV / NSRDB file")] = None,
 ) -> None:
     """Run one scenario with one controller; write its time series and metrics."""
-    from resilient_hems.control.factory import VARIANTS
     from resilient_hems.studies.reproduce import reproduce
 
     with user_errors():
-        if controller not in VARIANTS:
-            raise UserError(
-                f"--controller {controller!r} is not known; choose one of {', '.join(VARIANTS)}"
-            )
+        try:
+            variant(controller)
+        except ValueError as err:
+            raise UserError(f"--controller: {err}") from None
         cfg = with_overrides(load_config(config), inject, fill, weather)
         with progress_bars() as bars:
             summary = reproduce(cfg, out, (controller,), bars, notes=note)
@@ -223,24 +226,16 @@ def bench(
 
 @app.command()
 def kernels() -> None:
-    """Build the MPC's compiled kernels if missing (once per machine, about 25 s) and show
-    which run: built ahead of time, or numba's JIT, and why."""
-    from resilient_hems.control.mpc.dpcore import compiled
+    """Show which of the MPC's compiled kernels run: the C extension built with the package
+    (and where it is), or numba's JIT, and why."""
+    from resilient_hems.control.mpc.dp.passes import compiled
 
     with user_errors():
-        doing = "kernels: loading, or building (about 25 s the first time)"
-        if not err_console.is_terminal:  # where rich draws no spinner
-            err_console.print(doing)
-        with err_console.status(doing):
-            report = compiled().report()
-    where = report["path"] or "numba's cache (NUMBA_CACHE_DIR, or beside dpkernels.py)"
-    built = f" in {report['build_s']:.1f} s" if report["build_s"] else ""
-    for line in (f"kernels: {report['detail']}{built}", f"module: {where}"):
+        report = compiled().report()
+    where = report["path"] or "numba's cache (NUMBA_CACHE_DIR, or beside control/mpc/dp/kernels.py)"
+    for line in (f"kernels: {report['detail']}", f"module: {where}",
+                 f"entry points: {', '.join(report['entry_points'])}"):
         out_console.print(line, highlight=False, soft_wrap=True)
-    if report["kind"] == "aot":
-        sigs = ", ".join(f"{name} {e['signatures']}"
-                         for name, e in report["entry_points"].items())
-        out_console.print(f"signatures built: {sigs}", highlight=False, soft_wrap=True)
 
 
 def main() -> None:

@@ -1,5 +1,5 @@
 """``hems sizing`` (the paper's fig. 8 study: every size with every controller) and
-``hems size`` (the Masters stand-alone sizing procedure the paper says gave system A)."""
+``hems masters`` (the Masters stand-alone sizing procedure the paper says gave system A)."""
 
 from __future__ import annotations
 
@@ -112,9 +112,8 @@ def _fmt(x: float) -> str:
     return f"{x:.0f}" if float(x).is_integer() else f"{x:.4g}"
 
 
-@app.command("size")
-def size(
-    method: Annotated[str, typer.Option(help="sizing procedure: masters")] = "masters",
+@app.command("masters")
+def masters(
     config: ConfigOpt = None,
     loads: Annotated[str, typer.Option(
         help="comma list of the design loads: fridge and the secondary loads' names "
@@ -132,7 +131,6 @@ def size(
     from resilient_hems.studies.masters import PAPER_RESULT, InsolationBasis, masters_report
 
     with user_errors():
-        _one(method, ["masters"], "method")
         _one(insolation, ["year_mean", "worst_month"], "insolation")
         _one(rounding, ["up", "nearest"], "rounding")
         cfg = load_config(config)

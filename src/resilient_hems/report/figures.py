@@ -1,5 +1,6 @@
 """Figures of a reproduction (the paper's figs. 3, 5, 6 and the inputs), drawn from the
-time-series files in a results folder. The only module that imports matplotlib.
+time-series files in a results folder. Legends stand above their axes, outside the data,
+so that no scenario's data hides under one (issue 18).
 """
 
 from __future__ import annotations
@@ -27,6 +28,16 @@ def save_figure(fig: plt.Figure, path: Path) -> None:
     tmp.replace(path)
 
 
+def _legend_above(ax: plt.Axes, title: str = "") -> None:
+    """The axes' legend in one row above them, at the right, outside the data, and the
+    axes' title (if any) at the left beside it."""
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=len(handles),
+              frameon=False, borderaxespad=0.2, fontsize="small")
+    if title:
+        ax.set_title(title, loc="left")
+
+
 def _time_axis(ax: plt.Axes) -> None:
     ax.xaxis.set_major_formatter(mdates.DateFormatter("%m-%d"))
     ax.set_xlabel("date (2017, local standard time)")
@@ -46,14 +57,13 @@ def fridge_and_battery(ts: pd.DataFrame, cfg: ScenarioConfig, title: str, path: 
     ax1.axhspan(cfg.fridge.t_low_c, cfg.fridge.t_high_c, color="tab:green", alpha=0.15,
                 label="allowed band")
     ax1.set_ylabel("fridge temperature [°C]")
-    ax1.legend(loc="upper right")
-    ax1.set_title(title)
+    _legend_above(ax1, title)
     ax1.grid(alpha=0.3)
     ax2.plot(ts.index, ts["e_bat_wh"], lw=0.9, color="tab:orange")
     ax2.axhline(cfg.battery.min_energy_wh, color="k", ls="--", lw=0.7, label="E_lo, E_hi")
     ax2.axhline(cfg.battery.capacity_wh, color="k", ls="--", lw=0.7)
     ax2.set_ylabel("battery energy [Wh]")
-    ax2.legend(loc="upper right")
+    _legend_above(ax2)
     _time_axis(ax2)
     save_figure(fig, path)
 
@@ -67,21 +77,31 @@ def secondary_served(ts: pd.DataFrame, title: str, path: Path) -> None:
     ax.step(ts.index, ts["secondary_served_wh"] / step_h, where="post", lw=0.8,
             label="served")
     ax.set_ylabel("secondary load [W]")
-    ax.set_title(title)
-    ax.legend(loc="upper right")
+    _legend_above(ax, title)
     _time_axis(ax)
     save_figure(fig, path)
 
 
 def violation_over_time(runs: dict[str, pd.DataFrame], cfg: ScenarioConfig, path: Path) -> None:
-    """Paper fig. 6: distance of the fridge temperature to the band, per controller."""
+    """Paper fig. 6: distance of the fridge temperature to the band, per controller.
+
+    The runs that stray least are drawn last, over the others, and a run that never leaves
+    the band is a thick line at 0 above the axis (the y axis starts below 0) and says so in
+    the legend: the MPC's line is otherwise lost on the axis under the baseline's."""
     fig, ax = plt.subplots(figsize=(10, 3.5))
-    for name, ts in runs.items():
-        t = ts["t_fr_next_c"]
-        dist = np.clip(t - cfg.fridge.t_high_c, 0, None) + np.clip(cfg.fridge.t_low_c - t, 0, None)
-        ax.plot(ts.index, dist, lw=0.8, label=name)
-    ax.set_ylabel("violation of the 0–4 °C band [°C]")
-    ax.legend(loc="upper right")
+    lo, hi = cfg.fridge.t_low_c, cfg.fridge.t_high_c
+    dists = {name: (np.clip(ts["t_fr_next_c"] - hi, 0, None)
+                    + np.clip(lo - ts["t_fr_next_c"], 0, None)) for name, ts in runs.items()}
+    peak = {name: float(np.nanmax(d.to_numpy(), initial=0.0)) for name, d in dists.items()}
+    for z, name in enumerate(sorted(dists, key=lambda n: -peak[n])):
+        never = peak[name] == 0.0
+        ax.plot(dists[name].index, dists[name], lw=2.0 if never else 0.8, zorder=3 + z,
+                color=f"C{list(runs).index(name)}",
+                label=f"{name} (always in the band)" if never else name)
+    top = max([1.0, *peak.values()])
+    ax.set_ylim(-0.06 * top, 1.05 * top)
+    ax.set_ylabel(f"violation of the {lo:g}–{hi:g} °C band [°C]")
+    _legend_above(ax, "distance of the fridge temperature to its band")
     _time_axis(ax)
     save_figure(fig, path)
 
@@ -106,11 +126,12 @@ def inputs(exo: Exogenous, step_s: int, path: Path) -> None:
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
     ax1.plot(idx, exo.pv_wh[:n] * 3600.0 / step_s, lw=0.8)
     ax1.set_ylabel("PV power potential [W]")
+    ax1.set_title("inputs: PV power potential, ambient and house temperature", loc="left")
     ax1.grid(alpha=0.3)
     ax2.plot(idx, exo.weather["temp_air"].to_numpy()[:n], lw=0.8, label="ambient T_am")
     ax2.plot(idx, exo.t_house_c[:n], lw=0.8, label="house T_house (AC off)")
     ax2.set_ylabel("temperature [°C]")
-    ax2.legend(loc="upper right")
+    _legend_above(ax2)
     _time_axis(ax2)
     save_figure(fig, path)
 

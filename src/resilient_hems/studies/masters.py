@@ -417,7 +417,7 @@ def sensitivity(inp: MastersInputs, all_loads: Sequence[DailyLoad], sun: dict[st
 
 def report(inp: MastersInputs, result: MastersResult, context: dict[str, Any],
            all_loads: Sequence[DailyLoad]) -> dict[str, Any]:
-    """Everything ``hems size --method masters --json`` prints: the five counts, the
+    """Everything ``hems masters --json`` prints: the five counts, the
     inputs, the steps, the context, the paper's result, the counts with all the loads
     (``all_loads``) and the sensitivity rows."""
     paper_a = PAPER_SIZES["A"]
