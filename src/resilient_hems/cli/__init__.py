@@ -226,8 +226,9 @@ def bench(
 
 @app.command()
 def kernels() -> None:
-    """Show which of the MPC's compiled kernels run: the C extension built with the package
-    (and where it is), or numba's JIT, and why."""
+    """Show which of the MPC's compiled kernels run, where they are, and why.
+
+    The C extension built with the package, or numba's JIT (and the reason)."""
     from resilient_hems.control.mpc.dp.passes import compiled
 
     with user_errors():

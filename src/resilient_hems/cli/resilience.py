@@ -227,10 +227,11 @@ def resilience(
         "--retry-errors", help="rerun the tasks recorded as failed")] = False,
     config: ConfigOpt = None,
 ) -> None:
-    """Outages starting at every (k-th) day of the year for a grid of sizes: the share of
-    windows each size rides through, and the cheapest size meeting a target. Interrupted
-    (SIGINT, SIGTERM), it keeps what is done and exits with 130 or 143; rerun the same
-    command to resume."""
+    """Outages from every (k-th) day of the year for a grid of sizes, on Dask.
+
+    The share of windows each size rides through, and the cheapest size meeting a target.
+    Interrupted (SIGINT, SIGTERM), it keeps what is done and exits with 130 or 143; rerun
+    the same command to resume."""
     from resilient_hems.control.factory import VARIANTS
     from resilient_hems.studies.resilience import (
         Engine,

@@ -79,8 +79,10 @@ def sizing(
     controllers: Annotated[
         str, typer.Option(help="comma list of controller variants")] = "baseline,mpc",
 ) -> None:
-    """Every system size (paper Table II) with every controller: resiliency against cost
-    (paper fig. 8) and the claim that the baseline needs twice the cost."""
+    """Every system size (paper Table II) with every controller: fig. 8 and its claim.
+
+    Resiliency against cost (paper fig. 8) and the claim that the baseline needs twice the
+    cost."""
     from resilient_hems.control.factory import VARIANTS
     from resilient_hems.studies.sizing import claim_lines, run_sizing, table_rows
     from resilient_hems.systems import PAPER_SIZES
