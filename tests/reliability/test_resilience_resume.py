@@ -137,3 +137,39 @@ def test_an_interrupt_to_the_group_is_one_line_and_the_study_resumes(tmp_path, s
     again = subprocess.run(args, capture_output=True, text=True, timeout=180, check=False)
     assert again.returncode == 0, again.stderr
     assert f"{total - stored} task(s) run, {stored} found done; {total} ok" in again.stdout
+
+
+def test_a_ctrl_c_while_the_workers_are_spawned_is_not_lost(tmp_path):
+    """The parent ignores SIGINT while its workers are spawned (they must inherit it
+    ignored); a Ctrl-C to the group then was dropped and the study ran on to the end. A
+    witness process in the group sees it now, and the study ends with the one line once
+    the cluster is up. The signal goes as soon as the first worker process exists, inside
+    that window."""
+    out = tmp_path / "r"
+    with open(tmp_path / "stderr", "w+") as err:
+        proc = subprocess.Popen([*INTERRUPTED, "--out", str(out)], stdout=subprocess.DEVNULL,
+                                stderr=err, start_new_session=True)
+        parent, deadline = psutil.Process(proc.pid), time.monotonic() + 60
+
+        def spawning() -> bool:
+            try:
+                return any("--multiprocessing-fork" in c.cmdline() for c in parent.children())
+            except psutil.Error:
+                return False
+
+        while not spawning() and time.monotonic() < deadline:
+            assert proc.poll() is None, "the study ended before it started its workers"
+            time.sleep(0.002)
+        family = parent.children(recursive=True)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=60)
+        err.seek(0)
+        stderr = err.read()
+    assert rc == 130, stderr
+    assert "Traceback" not in stderr
+    lines = [line for line in stderr.splitlines() if line.startswith("interrupted:")]
+    assert len(lines) == 1, stderr
+    deadline = time.monotonic() + 5
+    while _alive(family) and time.monotonic() < deadline:  # the witness too
+        time.sleep(0.05)
+    assert not _alive(family)

@@ -34,8 +34,11 @@ import hashlib
 import json
 import logging
 import os
+import select
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 import traceback
@@ -363,16 +366,56 @@ def _spawned_children() -> set[int]:
     return pids
 
 
+_WITNESS = """
+import os, signal
+parent = os.getppid()
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+os.write(1, b"r")
+while os.getppid() == parent:
+    if signal.sigtimedwait({signal.SIGINT}, 0.1):
+        os.write(1, b"i")
+        break
+"""
+"""The witness: SIGINT blocked and waited for, never handled, so it cannot die of one; it
+ends within 0.1 s of its parent (killed or not)."""
+
+
+@contextmanager
+def _sigint_witness() -> Iterator[Callable[[], bool]]:
+    """A child process in this process group, armed before this returns, that records a
+    SIGINT sent to the group (a Ctrl-C) while this process ignores it; yields "did one
+    come?". Why a process: this one's threads (numpy's, pyarrow's, rich's) would take an
+    ignored SIGINT even were it blocked here, and an ignored signal is discarded."""
+    proc = subprocess.Popen([sys.executable, "-S", "-I", "-c", _WITNESS],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL)
+    assert proc.stdout is not None
+    try:
+        armed = proc.stdout.read(1) == b"r"  # else it died: as without a witness
+
+        def witnessed() -> bool:
+            return armed and bool(select.select([proc.stdout], [], [], 0)[0]) and (
+                proc.stdout.read(1) == b"i")
+
+        yield witnessed
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+
+
 @contextmanager
 def _local_cluster(engine: Engine) -> Iterator[Any]:
     """The study's own cluster, started so that a Ctrl-C, which reaches the whole process
     group, does not end a worker with a traceback: the workers are started with SIGINT
     ignored (a disposition they keep through exec, so Python installs no handler; the
     preload ignores it in one the nanny restarts) and end when the cluster closes. So this
-    process ignores SIGINT too until its workers run (about a second: a Ctrl-C then is not
-    seen, the next one is); a SIGTERM, or a SIGINT after that second, while the cluster
-    completes its start is held back and delivered once it has (an interrupt in the middle
-    of the start would leave the cluster half made)."""
+    process ignores SIGINT too until its workers run (about a second), and a witness
+    process in its process group (:func:`_sigint_witness`) sees a Ctrl-C of that second for
+    it; that one, a SIGTERM, or a SIGINT after that second, while the cluster completes its
+    start, is held back and delivered once it has (an interrupt in the middle of the start
+    would leave the cluster half made). Only a SIGINT sent to this process alone in that
+    second is lost."""
     if threading.current_thread() is not threading.main_thread():
         with _new_cluster(engine) as cluster:
             yield cluster
@@ -400,13 +443,16 @@ def _local_cluster(engine: Engine) -> Iterator[Any]:
     known = _spawned_children()
     starter = threading.Thread(target=start, name="start the study's cluster", daemon=True)
     signal.signal(signal.SIGTERM, hold)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    starter.start()
-    deadline = time.monotonic() + 60.0
-    while (starter.is_alive() and time.monotonic() < deadline
-           and len(_spawned_children() - known) < engine.workers):
-        time.sleep(0.01)
-    signal.signal(signal.SIGINT, hold)
+    with _sigint_witness() as witnessed:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        starter.start()
+        deadline = time.monotonic() + 60.0
+        while (starter.is_alive() and time.monotonic() < deadline
+               and len(_spawned_children() - known) < engine.workers):
+            time.sleep(0.01)
+        signal.signal(signal.SIGINT, hold)
+        if witnessed():  # a Ctrl-C to the group while this process ignored it
+            hold(signal.SIGINT, None)
     starter.join()
     if "error" in started:
         restore()
