@@ -8,20 +8,20 @@ power (``food_safety.py``)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 from resilient_hems.messages import DEGRADED_SOURCES
 
-_OPEN_AT_END = {"usda": "food_usda_open_at_end", "cdc": "food_cdc_open_at_end"}
-"""The flag of a spell still open when the run ends: a "safe" verdict is then provisional."""
 
-
-def _food(m: dict[str, Any], rule: str) -> str:
+def food_verdict(m: Mapping[str, Any], rule: str) -> str:
+    """The verdict of ``rule`` (``usda`` or ``cdc``) of a run's metrics in words."""
     safe = m.get(f"food_safe_{rule}")
     if safe is None:
         return "unknown"
     if safe:
-        return "safe" + (" so far" if m.get(_OPEN_AT_END[rule]) else "")
+        # time still adding up when the run ended: a "safe" verdict is then provisional
+        return "safe" + (" so far" if m.get(f"food_{rule}_open_at_end") else "")
     since = str(m.get(f"food_unsafe_since_{rule}") or "")
     return f"no, {since[5:16].replace('T', ' ')}" if since else "no"
 
@@ -51,7 +51,7 @@ def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, 
               if m["solve_time_s_max"] else "")
         row = [name, f"{m['fridge_violation_h_per_day']:.4f}",
                f"{m['fridge_not_served_h_per_day']:.3f}", f"{m['secondary_not_served_pct']:.2f}",
-               _food(m, "usda"), _food(m, "cdc"), _degraded(m), st]
+               food_verdict(m, "usda"), food_verdict(m, "cdc"), _degraded(m), st]
         if paper is not None:
             pv, ps = ref.get("fridge_violation_h_per_day"), ref.get("secondary_not_served_pct")
             row[2:2] = [f"{pv:.4f}" if pv is not None else "",

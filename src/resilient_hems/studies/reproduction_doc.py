@@ -24,7 +24,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from resilient_hems.control.factory import VARIANTS
-from resilient_hems.report.tables import markdown, results_rows
+from resilient_hems.report.tables import food_verdict, markdown, results_rows
 from resilient_hems.studies.sizing import table_rows
 
 BLOCK = re.compile(
@@ -82,23 +82,15 @@ def reproduce_table(summary: Mapping[str, Any]) -> str:
     return _without(cols, rows, lambda c: c.startswith("solve ms"))
 
 
-def _verdict(m: Mapping[str, Any], rule: str) -> str:
-    safe = m.get(f"food_safe_{rule}")
-    if safe is None:
-        return "unknown"
-    since = str(m.get(f"food_unsafe_since_{rule}") or "")
-    return "safe" if safe else f"unsafe from {since[:16].replace('T', ' ')}"
-
-
 def food_table(summary: Mapping[str, Any]) -> str:
     """Each run's food verdicts with the hours behind them (in all, and the longest
     spell), from ``hems reproduce``'s ``summary.json``."""
     cols = ["run", "above 40 °F: in all / longest spell", "USDA rule",
             "without power: in all / longest spell", "CDC rule", "fridge temperature"]
     rows = [[name, f"{m['food_total_above_usda_h']:.2f} h / {m['food_longest_above_usda_h']:.2f} h",
-             _verdict(m, "usda"),
+             food_verdict(m, "usda"),
              f"{m['food_total_without_power_h']:.2f} h / {m['food_longest_without_power_h']:.2f} h",
-             _verdict(m, "cdc"), str(m.get("food_temperature_source", "unknown"))]
+             food_verdict(m, "cdc"), str(m.get("food_temperature_source", "unknown"))]
             for name, m in summary.items() if name != "paper"]
     return markdown(cols, rows)
 

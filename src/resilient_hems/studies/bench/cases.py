@@ -209,7 +209,7 @@ def run_case_isolated(spec: CaseSpec, progress: Progress | None = None) -> dict[
 
 
 def _is_mpc(spec: CaseSpec) -> bool:
-    return variant(spec.controller).kind == "mpc"
+    return spec.run.variant.kind == "mpc"
 
 
 def solver_label(spec: CaseSpec) -> str:
@@ -274,7 +274,7 @@ def case_summary(spec: CaseSpec, run: dict[str, Any]) -> dict[str, Any]:
         "name": spec.name,
         "days": cfg.simulation.days,
         "steps": len(ts),
-        "controller": variant(spec.controller).kind,
+        "controller": spec.run.variant.kind,
         "weights": cfg.controller.weights if _is_mpc(spec) else None,
         "solver": solver,
         "inputs_s": run["inputs_s"],
