@@ -13,7 +13,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "resilient_hems"
 
 LAYERS = [
-    {"config", "config_fields", "messages", "food_safety", "userfiles", "native"},
+    {"config", "config_fields", "messages", "food_safety", "userfiles", "native", "interrupts"},
     {"models", "weather", "fault_streams", "systems"},
     {"exogenous"},
     {"forecast"},

@@ -12,11 +12,8 @@ from __future__ import annotations
 import functools
 import os
 import re
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -42,6 +39,7 @@ from resilient_hems.cli.common import (
     user_errors,
 )
 from resilient_hems.config import load_config
+from resilient_hems.interrupts import interrupts
 from resilient_hems.systems import PAPER_SIZES, System
 
 app = typer.Typer(add_completion=False)
@@ -149,30 +147,6 @@ def print_summary(summary: dict[str, Any]) -> None:
         out_console.print(f"  cost saved by {answer['controller']} against "
                           f"{answer['reference']}: more than "
                           f"${answer['cost_saved_more_than_usd']:.0f}")
-
-
-@contextmanager
-def interrupts() -> Iterator[Callable[[], int]]:
-    """SIGINT and SIGTERM as a KeyboardInterrupt in the main thread (the first one; those
-    after it are ignored, so that closing is not cut short); yields a function giving the
-    signal's number (SIGINT if none was seen). The handlers before are restored after."""
-    seen = {"signum": signal.SIGINT.value}
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: seen["signum"]
-        return
-
-    def handle(signum: int, _frame: object) -> None:
-        seen["signum"] = signum
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise KeyboardInterrupt
-
-    before = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield lambda: seen["signum"]
-    finally:
-        for s, h in before.items():
-            signal.signal(s, h)
 
 
 def interruptible(command: Callable[..., None]) -> Callable[..., None]:

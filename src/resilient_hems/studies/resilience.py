@@ -56,6 +56,7 @@ import pandas as pd
 
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
 from resilient_hems.control.factory import VARIANTS, resolve
+from resilient_hems.interrupts import raise_if_pending
 from resilient_hems.results import prepare_output_dir, write_json
 from resilient_hems.studies.resilience_results import (
     Target,
@@ -489,6 +490,7 @@ def _run_cluster(tasks: Sequence[WindowTask], weather: pd.DataFrame, client: Cli
     pending = as_completed(futures, with_results=True, raise_errors=False)
     del futures  # results are dropped by the cluster as soon as they are taken
     while not pending.is_empty():
+        raise_if_pending()
         if not pending.has_ready():
             time.sleep(0.05)
             store.flush_if_due()
@@ -554,6 +556,7 @@ def run_resilience(
                         tick()
                 if runnable and engine.workers == 0 and not engine.scheduler:
                     for t in runnable:
+                        raise_if_pending()
                         store.add(run_window(t, weather))
                         tick()
                         store.flush_if_due()
