@@ -266,6 +266,14 @@ class ControllerConfig(Section):
     gamma_min: float = num(-1.0, -10, 0, "lower bound of Gamma [-]")
     gamma_max: float = num(2.0, 0, 10, "upper bound of Gamma [-]")
     threads: int = num(1, 1, 64, "solver threads [-]")
+    robust: Literal["none", "pv_quantile"] = Field(
+        "none",
+        description="pv_quantile: plan on the PV forecast lowered by robust_z times its own "
+        "recent relative RMSE at each lead (control/robust.py)",
+    )
+    robust_z: float = num(1.0, 0, 5, "pv_quantile: standard errors of margin [-]")
+    robust_memory_days: float = num(
+        3.0, 0.1, 60, "pv_quantile: time constant of the forecast-error memory [d]")
     # The paper's charge rule, c = 1 if E_pv > E_hl, with the shed loads' zero house load
     # says yes; REPRODUCTION.md, interpretation 12, measures the other reading.
     baseline_charges_when_shed: bool = Field(
@@ -346,6 +354,16 @@ class FaultConfig(Section):
     forecast_pv_scale: float = num(
         1.0, 0, 10, "PV forecast = scale x truth (1 = perfect) [-]"
     )
+    flow_meter_error_pct: float = num(
+        0.0, 0, 50, "the battery's flow meters read charge this much high and discharge this "
+        "much low (a coulomb counter's drift, optimistic both ways) [%]")
+    # A 10-s opening swaps about 0.3 m3 of 30-degC air for 3-degC air: 0.3 m3 x 1.2 kg/m3 x
+    # 1005 J/(kg K) x 27 K = 9.8 kJ; half of it reaches the paper's small thermal mass
+    # (8937 J/degC, the cabinet's air and shelves): about 0.5 degC an opening.
+    door_openings_per_day: float = num(
+        0.0, 0, 200, "fridge door openings, at random between 07:00 and 22:00 [1/d]")
+    door_opening_heat_j: float = num(
+        5000.0, 0, 1e6, "heat one door opening lets into the fridge [J]")
 
     @property
     def active(self) -> bool:
@@ -353,8 +371,83 @@ class FaultConfig(Section):
             getattr(self, f) > 0
             for f in ("solver_failure_rate", "sensor_dropout_rate", "sensor_stale_rate",
                       "sensor_noise_c", "sensor_noise_wh", "forecast_gap_rate",
-                      "forecast_short_rate")
+                      "forecast_short_rate", "flow_meter_error_pct")
         ) or self.forecast_pv_scale != 1.0
+
+
+class ForecastKind(StrEnum):
+    """Where the controller's forecast of PV, house temperature and secondary demand comes
+    from (``forecast``)."""
+
+    PERFECT = "perfect"  # the truth (the paper's setting)
+    PERSISTENCE = "persistence"  # the house's own measurements of the day before
+    CLEARSKY = "clearsky"  # pvlib's clear sky at the site times a measured clear-sky index
+    NOISY = "noisy"  # the truth with a seeded error that grows with lead time
+
+
+class ForecastConfig(Section):
+    """The forecaster every controller plans from; perfect = the paper's setting.
+
+    ``persistence`` and ``clearsky`` need no internet: the house's own PV
+    measurements and the sun's geometry. ``noisy`` is the truth with a seeded error."""
+
+    kind: ForecastKind = Field(ForecastKind.PERFECT, description="perfect, persistence, "
+                               "clearsky or noisy")
+    persistence: Literal["yesterday", "yesterday_scaled", "last_hour"] = Field(
+        "yesterday_scaled",
+        description="persistence: yesterday's values as they were, yesterday's PV scaled by "
+        "the recent clear-sky index, or the last hour's mean held",
+    )
+    clearsky_index_h: float = num(
+        2.0, 0.5, 24, "persistence, clearsky: hours of measured PV the clear-sky index is "
+        "estimated from [h]")
+    pv_error_pct: float = num(
+        0.0, 0, 200, "noisy: RMSE of the PV forecast at 24 h lead, in % of the RMS of the "
+        "true PV at the same steps [%]")
+    bias_pct: float = num(0.0, -90, 200, "noisy: the PV forecast is this much too high [%]")
+    correlation_h: float = num(
+        3.0, 0.1, 240, "noisy: correlation time of the error along the forecast's steps [h]")
+    cloud_events_per_day: float = num(
+        0.0, 0, 24, "noisy: unforeseen cloud events (the forecast misses a dip) [1/d]")
+    cloud_event_h: float = num(2.0, 0.1, 24, "noisy: length of a cloud event [h]")
+    cloud_event_depth: float = num(
+        0.7, 0, 1, "noisy: share of the PV a cloud event takes away, unforeseen [-]")
+    seed: int = num(0, 0, 2**32 - 1, "noisy: random seed of the forecast error")
+
+
+class EstimatorKind(StrEnum):
+    """How the state the controller plans from is estimated from the readings (``estimate``)."""
+
+    NONE = "none"  # the readings as read; the models propagate a missing one
+    KALMAN = "kalman"  # Kalman filters on the fridge's and the battery's models
+
+
+class EstimatorConfig(Section):
+    """The state estimator between the readings and the controller.
+
+    ``none`` uses each valid reading as read and propagates the last state through the
+    models while one is missing; ``kalman`` filters the readings with the fridge's and the
+    battery's models. The sensors' noise is the one configured in ``[faults]``, floored by
+    the minima here (``estimate``)."""
+
+    kind: EstimatorKind = Field(EstimatorKind.NONE, description="none or kalman")
+    fridge_sensor: bool = Field(
+        True, strict=True,
+        description="false: the house has no fridge thermometer; the fridge is the model run "
+        "on the compressor's on/off history from the band's middle")
+    battery_sensor: bool = Field(
+        True, strict=True,
+        description="false: no battery gauge; the energy is counted from the served flows "
+        "(coulomb counting), from full at the start and again whenever the charge "
+        "controller reports the battery full")
+    fridge_process_sd_c: float = num(
+        0.05, 0, 10, "kalman: the fridge model's error per step (door openings, load) [degC]")
+    battery_process_sd_wh: float = num(
+        2.0, 0, 1000, "kalman: the battery's energy balance error per step [Wh]")
+    min_fridge_sensor_sd_c: float = num(
+        0.05, 0.001, 10, "kalman: the fridge sensor's noise at least (its resolution) [degC]")
+    min_battery_sensor_sd_wh: float = num(
+        5.0, 0.01, 1000, "kalman: the battery sensor's noise at least [Wh]")
 
 
 class FoodSafetyConfig(Section):
@@ -390,6 +483,8 @@ class ScenarioConfig(Section):
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
+    forecast: ForecastConfig = Field(default_factory=ForecastConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
     food_safety: FoodSafetyConfig = Field(default_factory=FoodSafetyConfig)
 
     @model_validator(mode="after")

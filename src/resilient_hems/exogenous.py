@@ -34,6 +34,7 @@ class Exogenous:
     t_house_c: np.ndarray
     secondary_wh: np.ndarray
     pv_clearsky_wh: np.ndarray  # upper bound of pv_wh under a clear sky [Wh]
+    pv_clearsky_model_wh: np.ndarray  # PV under pvlib's clear sky (no margin) [Wh]
     n_steps: int  # simulated steps (the rest is the last horizon's look-ahead)
 
 
@@ -61,8 +62,10 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
         period, cfg.house, cfg.site.latitude_deg, cfg.site.longitude_deg, step
     )
     secondary = secondary_demand_w(period.index, cfg.loads.secondary) * step / 3600.0
+    clear = clearsky_model_pv_wh(period, cfg)
     return Exogenous(
-        pv_clearsky_wh=clearsky_pv_wh(period, cfg),
+        pv_clearsky_wh=clearsky_bound_wh(clear, step),
+        pv_clearsky_model_wh=clear,
         times=period.index,
         weather=period,
         pv_wh=pv,
@@ -82,9 +85,10 @@ averages held over finer steps, so near sunrise and sunset a held value can exce
 clear sky of the step itself several times over."""
 
 
-def clearsky_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
-    """Upper bound of the PV potential per step: pvlib's Ineichen clear sky, its largest
-    value within CLEARSKY_WINDOW_S, times CLEARSKY_MARGIN [Wh]."""
+def clearsky_model_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
+    """PV per step under pvlib's Ineichen clear sky at the site, with the weather's air
+    temperature and wind for the module temperature [Wh]: what a house without internet
+    can compute from the sun's geometry (the clear-sky forecaster's base)."""
     site, step = cfg.site, cfg.simulation.step_s
     location = pvlib.location.Location(site.latitude_deg, site.longitude_deg,
                                        altitude=site.altitude_m)
@@ -94,9 +98,14 @@ def clearsky_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
         temp_air=weather["temp_air"], wind_speed=weather["wind_speed"]
     )
     irradiance = array_irradiance_w_m2(clear, cfg.pv, site)
-    pv = pv_energy_wh(
+    return pv_energy_wh(
         irradiance, clear["temp_air"].to_numpy(), clear["wind_speed"].to_numpy(), cfg.pv, step
     )
-    window = max(1, CLEARSKY_WINDOW_S // step) | 1
-    widest = pd.Series(pv).rolling(window, center=True, min_periods=1).max().to_numpy()
-    return CLEARSKY_MARGIN * widest
+
+
+def clearsky_bound_wh(clearsky_pv_wh: np.ndarray, step_s: int) -> np.ndarray:
+    """Upper bound of the PV potential per step: the clear-sky PV's largest value within
+    CLEARSKY_WINDOW_S, times CLEARSKY_MARGIN [Wh]."""
+    window = max(1, CLEARSKY_WINDOW_S // step_s) | 1
+    widest = pd.Series(clearsky_pv_wh).rolling(window, center=True, min_periods=1).max()
+    return CLEARSKY_MARGIN * widest.to_numpy()

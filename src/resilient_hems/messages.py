@@ -61,8 +61,23 @@ table's "degraded steps", in this order (``report.tables``)."""
 
 
 @dataclass(frozen=True)
+class Served:
+    """What the plant did over a step, as the house's meters report it: whether the
+    compressor and the secondary circuit were powered, the battery's charge and discharge
+    energy (at its terminals, before its losses) [Wh], and whether the charge controller
+    ended the step with the battery full (what it shows as "float")."""
+
+    fridge_on: int
+    secondary_on: int
+    charge_wh: float
+    discharge_wh: float
+    battery_full: bool = False
+
+
+@dataclass(frozen=True)
 class Observation:
-    """Measurements at the start of step ``k`` (at ``time``); NaN = missing; ages [s]."""
+    """Measurements at the start of step ``k`` (at ``time``); NaN = missing; ages [s].
+    ``served``: what the plant did over the step before (None: no step yet)."""
 
     k: int
     time: pd.Timestamp
@@ -71,6 +86,44 @@ class Observation:
     t_fr_age_s: float = 0.0
     e_bat_age_s: float = 0.0
     pv_last_wh: float = float("nan")  # PV potential measured over the previous step [Wh]
+    served: Served | None = None
+
+
+class StateSource(StrEnum):
+    """Where an estimated state variable comes from this step."""
+
+    MEASURED = "measured"  # a valid reading was used (as read, or filtered)
+    MODEL = "model"  # no valid reading: the last estimate propagated through the model
+    PRIOR = "prior"  # no reading yet: the prior (the fridge: its band's middle)
+    UNSEEN = "unseen"  # nothing to go on (NaN)
+    OPEN_LOOP = "open_loop"  # the house has no such sensor: the model alone, by design
+
+
+FRESH_SOURCES = (StateSource.MEASURED, StateSource.OPEN_LOOP)
+"""Sources a controller may plan from for as long as they last: a reading, or the model of
+a variable the house has no sensor for (``[estimator]``'s fridge_sensor, battery_sensor)."""
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """The state a controller plans from at the start of a step: mean and standard
+    deviation of the fridge temperature [degC] and the battery energy [Wh] (NaN: not
+    seen); where each came from; and the steps since each had a valid reading."""
+
+    t_fr_c: float
+    t_fr_sd_c: float
+    e_bat_wh: float
+    e_bat_sd_wh: float
+    t_fr_source: StateSource
+    e_bat_source: StateSource
+    t_fr_steps_unread: int = 0
+    e_bat_steps_unread: int = 0
+
+    @property
+    def measured(self) -> bool:
+        """Both variables rest on a valid reading this step."""
+        return (self.t_fr_source is StateSource.MEASURED
+                and self.e_bat_source is StateSource.MEASURED)
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ import pytest
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.control.supervisor import repair_series
+from resilient_hems.estimate import make_estimator
 from resilient_hems.exogenous import build_exogenous
-from resilient_hems.messages import Forecast, Observation
+from resilient_hems.messages import Forecast, Observation, Served
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import run_closed_loop
 
@@ -99,11 +100,16 @@ def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_default():
     sup = make_controller(resolve(DAY, "baseline"))
     exo = build_exogenous(DAY)
     fc = Forecast(exo.pv_wh, exo.t_house_c, exo.secondary_wh)
+    estimator = make_estimator(DAY)
     decisions = []
+
+    def step(k: int, t: float):
+        served = None if not decisions else Served(decisions[-1].command.u_fr, 0, 0.0, 0.0)
+        obs = Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0, served=served)
+        return sup.decide(obs, fc, estimator.estimate(obs, fc))
+
     for k in range(12):
-        t = 2.0 if k == 0 else float("nan")
-        decisions.append(
-            sup.decide(Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0), fc))
+        decisions.append(step(k, 2.0 if k == 0 else float("nan")))
     # step 0 measured, steps 1-6 estimated from the model, then the safe default, which
     # goes on from the model's estimate (tests/reliability/test_safe_default.py)
     assert [d.source for d in decisions[:7]] == ["baseline"] * 7
@@ -111,7 +117,7 @@ def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_default():
     assert all(d.status_detail.startswith("fridge model estimate") for d in decisions[7:])
     assert all(d.command.u_s == 0 for d in decisions[7:])
     # a reading back on both sensors ends it at once
-    back = sup.decide(Observation(k=12, time=exo.times[12], t_fr_c=2.0, e_bat_wh=4000.0), fc)
+    back = step(12, 2.0)
     assert back.source == "baseline" and not back.estimated_state
 
 

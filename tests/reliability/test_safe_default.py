@@ -23,9 +23,18 @@ from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.factory import make_controller, resolve
 from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.control.supervisor import Supervisor, safe_cooling
+from resilient_hems.estimate import ModelEstimator, make_estimator
+from resilient_hems.estimate.base import estimator_model
 from resilient_hems.exogenous import Exogenous, build_exogenous
 from resilient_hems.forecast.perfect import PerfectForecaster
-from resilient_hems.messages import Command, DecisionSource, Forecast, Observation, SolveStatus
+from resilient_hems.messages import (
+    Command,
+    DecisionSource,
+    Forecast,
+    Observation,
+    Served,
+    SolveStatus,
+)
 from resilient_hems.metrics import run_metrics
 from resilient_hems.sim.loop import SimClock, run_closed_loop, run_loop
 from resilient_hems.sim.plant import PlantStep, SimulatedPlant
@@ -71,9 +80,9 @@ def _blind_run(cfg: ScenarioConfig, exo: Exogenous, kind: str, fridge: bool, bat
                ) -> pd.DataFrame:
     sink = FrameSink()
     run_loop(Blind(SimulatedPlant.of(cfg, exo), fridge, battery),
-             PerfectForecaster(exo, cfg.controller.horizon_steps),
+             PerfectForecaster(exo, cfg.controller.horizon_steps), make_estimator(cfg),
              make_controller(resolve(cfg, kind)),
-             SimClock(exo.times[:exo.n_steps]), sink)
+             SimClock(exo.times[:exo.n_steps], cfg.simulation.step_s), sink)
     return sink.frame()
 
 
@@ -121,13 +130,25 @@ def test_the_rule_is_a_thermostat_one_step_ahead():
 
 # --- the estimate ----------------------------------------------------------------------------
 
+def _served(decision) -> Served:
+    """What a plant that carries out every command serves (the fridge is what the estimate
+    follows; the battery's flows do not matter to these tests)."""
+    return Served(fridge_on=decision.command.u_fr, secondary_on=0, charge_wh=0.0,
+                  discharge_wh=0.0)
+
+
 def _steps(sup: Supervisor, exo: Exogenous, readings: list[tuple[float, float]]):
+    """Each step's decision and the estimate it was made from, the estimator told what was
+    served the step before."""
     forecaster = PerfectForecaster(exo, DAY.controller.horizon_steps)
+    estimator = make_estimator(DAY)
     out = []
     for k, (t, e) in enumerate(readings):
-        obs = Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=e)
-        decision = sup.decide(obs, forecaster.forecast(exo.times[k], obs))
-        out.append((decision, sup.state_estimate))
+        served = _served(out[-1][0]) if out else None
+        obs = Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=e, served=served)
+        fc = forecaster.forecast(exo.times[k], obs)
+        estimate = estimator.estimate(obs, fc)
+        out.append((sup.decide(obs, fc, estimate), (estimate.t_fr_c, estimate.e_bat_wh)))
     return out
 
 
@@ -173,17 +194,20 @@ def test_a_visible_battery_that_cannot_carry_the_compressor_is_not_asked_to(day)
     exo, _ = day
     model = controller_model(DAY)
     sup = Supervisor(inner=BaselineController(model), model=model, horizon=144,
-                     steps_per_day=144, limits=SupervisorConfig(max_estimate_steps=0),
-                     t_fr_prior_c=3.9)
+                     steps_per_day=144, limits=SupervisorConfig(max_estimate_steps=0))
+    estimator = ModelEstimator(estimator_model(DAY, prior_t_fr_c=3.9))
     night = Forecast(np.zeros(144), np.full(144, 30.0), np.zeros(144))
     obs = Observation(k=0, time=exo.times[0], t_fr_c=NAN, e_bat_wh=model.battery.e_lo_wh)
     assert safe_cooling(3.9, 0, 30.0, model) == 1
-    empty = sup.decide(obs, night)
+    first = estimator.estimate(obs, night)
+    empty = sup.decide(obs, night, first)
     assert empty.source is DecisionSource.SAFE_DEFAULT and empty.command.u_fr == 0
-    assert sup.state_estimate == (3.9, model.battery.e_lo_wh)
-    full = sup.decide(replace(obs, k=1, e_bat_wh=4000.0), night)
+    assert (first.t_fr_c, first.e_bat_wh) == (3.9, model.battery.e_lo_wh)
+    obs = replace(obs, k=1, e_bat_wh=4000.0, served=_served(empty))
+    second = estimator.estimate(obs, night)
+    full = sup.decide(obs, night, second)
     # propagated without the run that was not commanded; charged, it cools now
-    assert sup.state_estimate[0] == pytest.approx(A * 3.9 + D * 30.0, abs=1e-12)
+    assert second.t_fr_c == pytest.approx(A * 3.9 + D * 30.0, abs=1e-12)
     assert full.source is DecisionSource.SAFE_DEFAULT and full.command.u_fr == 1
 
 

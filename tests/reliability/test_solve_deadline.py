@@ -27,6 +27,7 @@ from resilient_hems.control.mpc.controller import (
 from resilient_hems.control.mpc.dp import WarmDP
 from resilient_hems.control.mpc.problem import HorizonInputs, Plan, controller_model
 from resilient_hems.control.supervisor import Supervisor
+from resilient_hems.estimate import make_estimator
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.forecast.perfect import PerfectForecaster
 from resilient_hems.messages import DecisionSource, Forecast, Observation, SolveStatus
@@ -154,12 +155,19 @@ def test_an_exception_in_the_worker_is_the_step_s_error():
     assert d.status_text == "error: ValueError: bad horizon"
 
 
-def paced(times: pd.DatetimeIndex, pause_s: float) -> Iterator[pd.Timestamp]:
+class paced:
     """The steps' start times with a pause after each, as a wall clock would wait for the
     next step (here 20 ms for 10 min), so an abandoned solve can finish within a few."""
-    for t in times:
-        yield t
-        time.sleep(pause_s)
+
+    step_s = 600
+
+    def __init__(self, times: pd.DatetimeIndex, pause_s: float):
+        self.times, self.pause_s = times, pause_s
+
+    def __iter__(self) -> Iterator[pd.Timestamp]:
+        for t in self.times:
+            yield t
+            time.sleep(self.pause_s)
 
 
 def test_a_closed_loop_rides_through_an_overrun():
@@ -182,7 +190,7 @@ def test_a_closed_loop_rides_through_an_overrun():
     sup = Supervisor(inner=mpc, model=MODEL, horizon=N, steps_per_day=144,
                      limits=DAY.supervisor)
     sink = FrameSink()
-    run_loop(SimulatedPlant.of(DAY, exo), PerfectForecaster(exo, N), sup,
+    run_loop(SimulatedPlant.of(DAY, exo), PerfectForecaster(exo, N), make_estimator(DAY), sup,
              paced(exo.times[:exo.n_steps], 0.02), sink)
     ts = sink.frame()
     status = ts["solve_status"].tolist()

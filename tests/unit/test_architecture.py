@@ -1,7 +1,8 @@
-"""The import graph: data flow one way (weather -> models -> exogenous -> forecasts ->
-control -> sim -> metrics -> reports -> studies -> interfaces), no package importing one
-above it, and no import cycle between modules, counting imports inside functions (a lazy
-import closes a cycle as surely as one at the top); inside the DP's package, one way too."""
+"""The import graph: data flow one way (weather -> models -> exogenous -> forecasts and
+estimators -> control -> sim -> metrics -> reports -> studies -> interfaces), no package
+importing one above it, and no import cycle between modules, counting imports inside
+functions (a lazy import closes a cycle as surely as one at the top); inside the DP's
+package, one way too."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ LAYERS = [
     {"config", "config_fields", "messages", "food_safety", "userfiles", "native", "interrupts"},
     {"models", "weather", "fault_streams", "systems"},
     {"exogenous"},
-    {"forecast"},
+    {"forecast", "estimate"},
     {"control"},
     {"sim"},
     {"metrics"},

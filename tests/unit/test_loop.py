@@ -17,6 +17,7 @@ from resilient_hems.control.factory import VARIANTS, make_controller, resolve
 from resilient_hems.control.mpc.dp.grid import actions as _actions
 from resilient_hems.control.mpc.dp.grid import successor
 from resilient_hems.control.mpc.problem import HorizonInputs, controller_model, simulate_model
+from resilient_hems.estimate import make_estimator
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.forecast.perfect import PerfectForecaster
 from resilient_hems.messages import Command, Decision, DecisionSource, Observation
@@ -93,7 +94,7 @@ class ScriptedPlant:
 class AlwaysOn:
     name = "always_on"
 
-    def decide(self, obs: Observation, forecast):
+    def decide(self, obs: Observation, forecast, estimate):
         assert forecast.time == obs.time and len(forecast) == DAY.controller.horizon_steps
         return Decision(command=Command(u_fr=1, u_s=0), source=DecisionSource.BASELINE)
 
@@ -107,8 +108,8 @@ def test_run_loop_drives_any_plant_step_by_step(exo):
     plant, sink = ScriptedPlant(exo), FrameSink()
     times = exo.times[:6]
     seen = []
-    run_loop(plant, PerfectForecaster(exo, DAY.controller.horizon_steps), AlwaysOn(),
-             SimClock(times), sink, progress=lambda k, n: seen.append((k, n)))
+    run_loop(plant, PerfectForecaster(exo, DAY.controller.horizon_steps), make_estimator(DAY),
+             AlwaysOn(), SimClock(times, 600), sink, progress=lambda k, n: seen.append((k, n)))
     assert [t for t, _ in plant.told] == list(times)
     assert seen == [(k, 6) for k in range(1, 7)]
     frame = check_schema(sink.frame())
@@ -122,8 +123,8 @@ def test_run_loop_drives_any_plant_step_by_step(exo):
 def test_parquet_sink_keeps_finished_parts_and_reads_back_the_frame(exo, tmp_path):
     folder = tmp_path / "steps"
     sink = ParquetSink(folder, every=50)
-    run_loop(SimulatedPlant.of(DAY, exo), PerfectForecaster(exo, 144), AlwaysOn(),
-             SimClock(exo.times[:120]), sink)
+    run_loop(SimulatedPlant.of(DAY, exo), PerfectForecaster(exo, 144), make_estimator(DAY),
+             AlwaysOn(), SimClock(exo.times[:120], 600), sink)
     parts = sorted(p.name for p in folder.iterdir())
     assert parts == ["part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
     back = pd.read_parquet(folder)

@@ -22,12 +22,13 @@ from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
     note,
+    note_overrides,
     out_console,
     progress_bars,
     user_errors,
 )
 from resilient_hems.config import ScenarioConfig, load_config, parse_config, to_toml
-from resilient_hems.control.factory import VARIANTS, variant
+from resilient_hems.control.factory import REPRODUCTION, VARIANTS, variant
 from resilient_hems.results import check_output_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
@@ -76,6 +77,7 @@ def reproduce(
 
     with user_errors():
         cfg = load_config(config)
+        note_overrides(cfg, REPRODUCTION)
         t0 = time.perf_counter()
         with progress_bars() as bars:
             summary = run(cfg, out, progress=bars, workers=workers, notes=note)
@@ -138,7 +140,9 @@ def simulate(
             variant(controller)
         except ValueError as err:
             raise UserError(f"--controller: {err}") from None
-        cfg = with_overrides(load_config(config), inject, fill, weather)
+        loaded = load_config(config)
+        note_overrides(loaded, [controller])
+        cfg = with_overrides(loaded, inject, fill, weather)
         with progress_bars() as bars:
             summary = reproduce(cfg, out, (controller,), bars, notes=note)
         print_table(summary, cfg)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
@@ -16,7 +16,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from resilient_hems.config import ConfigError
+from resilient_hems.config import ConfigError, ScenarioConfig
 
 PIPE_WIDTH = 10_000
 """Columns of standard output when it is not a terminal: a pipe or a log would get 80 by
@@ -65,6 +65,16 @@ def user_errors(out: Path | None = None) -> Iterator[None]:
 def note(text: str) -> None:
     """Tell the user what a study did besides computing (reused, recomputed, removed)."""
     err_console.print(f"[bold]note:[/] {text}", highlight=False)
+
+
+def note_overrides(cfg: ScenarioConfig, kinds: Iterable[str]) -> None:
+    """A note for each value of the user's ``[controller]`` that a variant replaces
+    (``control.factory.overridden_settings``); ``cfg`` as read from its file."""
+    from resilient_hems.control.factory import overridden_settings
+
+    for kind in dict.fromkeys(kinds):
+        for line in overridden_settings(cfg, kind):
+            note(line)
 
 
 def log_progress(name: str, every_s: float = 30.0) -> Callable[[int, int], None]:

@@ -35,6 +35,7 @@ from resilient_hems.cli.common import (
     err_console,
     log_progress,
     note,
+    note_overrides,
     out_console,
     user_errors,
 )
@@ -232,6 +233,7 @@ def resilience(
                                 f"({', '.join(names)})")
         grid = parse_sizes(sizes, panels, strings)
         base = load_config(config)
+        note_overrides(base, names)
         for size in grid:  # one message now rather than a failed task per window
             size.apply(base)
         spec = ResilienceSpec(base, grid, names, days, every_days, tolerance_h)

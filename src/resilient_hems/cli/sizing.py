@@ -17,6 +17,7 @@ from rich.table import Table
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
+    note_overrides,
     out_console,
     progress_bars,
     user_errors,
@@ -91,6 +92,7 @@ def sizing(
         chosen = _names(sizes, list(PAPER_SIZES), "sizes")
         kinds = _names(controllers, list(VARIANTS), "controllers")
         cfg = load_config(config)
+        note_overrides(cfg, kinds)
         t0 = time.perf_counter()
         with progress_bars() as bars:
             result = run_sizing(cfg, out, {n: PAPER_SIZES[n] for n in chosen}, kinds,

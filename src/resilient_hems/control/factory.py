@@ -15,12 +15,13 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.base import Controller
+from resilient_hems.config_fields import toml_value
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
 from resilient_hems.control.mpc.faulty import failing
 from resilient_hems.control.mpc.problem import ControllerModel, controller_model
+from resilient_hems.control.robust import PVErrorDerating
 from resilient_hems.control.supervisor import Supervisor
 
 
@@ -43,6 +44,8 @@ VARIANTS = MappingProxyType({v.name: v for v in (
             "priority weights, the paper's lossless controller model"),
     Variant("mpc_paper", "mpc", {"weights": "paper", "controller_model": "paper"},
             "the paper's formulation exactly: its weights and its lossless model"),
+    Variant("mpc_robust", "mpc", {"robust": "pv_quantile"},
+            "the default MPC planning on the PV forecast lowered by its recent errors"),
     Variant("mpc_hybrid", "mpc", {"solver": "hybrid"},
             "the default MPC with the DP's plan as HiGHS's MIP start"),
     Variant("mpc_numpy", "mpc", {"solver": "dp_numpy"},
@@ -86,7 +89,18 @@ def resolve(cfg: ScenarioConfig, kind: str) -> VariantRun:
     return VariantRun(v, cfg.updated(controller=v.overrides) if v.overrides else cfg)
 
 
-def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Controller:
+def overridden_settings(cfg: ScenarioConfig, kind: str) -> list[str]:
+    """One line for each ``[controller]`` value the user's configuration sets that variant
+    ``kind`` replaces. Only a configuration as read (``config.load_config``) remembers which
+    fields its file gave; one rebuilt since says none."""
+    given = cfg.controller.model_fields_set
+    return [f"controller {kind} sets controller.{name} = {toml_value(value)} over the "
+            f"configuration's {toml_value(getattr(cfg.controller, name))}"
+            for name, value in variant(kind).overrides.items()
+            if name in given and getattr(cfg.controller, name) != value]
+
+
+def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Supervisor:
     """A fresh controller of the run's variant behind its supervisor (no state carried over
     from another run). ``solve`` replaces the MPC's solver; solver faults of
     ``run.config.faults`` wrap whichever solve it gets."""
@@ -94,12 +108,16 @@ def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Contr
     model = controller_model(cfg)
     inner = (BaselineController(model, charges_when_shed=cfg.controller.baseline_charges_when_shed)
              if run.variant.kind == "baseline" else _mpc(cfg, model, solve))
+    c, steps_per_day = cfg.controller, 86400 // cfg.simulation.step_s
+    robust = None if c.robust == "none" else PVErrorDerating(
+        c.horizon_steps, c.robust_memory_days * steps_per_day, c.robust_z)
     return Supervisor(
         inner=inner,
         model=model,
-        horizon=cfg.controller.horizon_steps,
-        steps_per_day=86400 // cfg.simulation.step_s,
+        horizon=c.horizon_steps,
+        steps_per_day=steps_per_day,
         limits=cfg.supervisor,
+        robust=robust,
     )
 
 

@@ -1,7 +1,8 @@
-"""Sensor faults: missing, frozen and noisy readings. :class:`FaultySensors` wraps a
-plant, so the plant runs on the truth and only what the controller reads is corrupted; the
-loop has no fault code (forecast faults: ``forecast.faulty``, solver faults:
-``control.mpc.faulty``, random streams: ``fault_streams``).
+"""Sensor faults: missing, frozen and noisy readings, and flow meters that drift.
+:class:`FaultySensors` wraps a plant, so the plant runs on the truth and only what the
+controller reads is corrupted; the loop has no fault code (forecast faults:
+``forecast.faulty``, solver faults: ``control.mpc.faulty``, random streams:
+``fault_streams``; the fridge's door openings are the plant's own disturbance).
 """
 
 from __future__ import annotations
@@ -45,7 +46,13 @@ class FaultySensors:
             t = float("nan")
         if rng.random() < c.sensor_dropout_rate:
             e = float("nan")
-        return replace(obs, t_fr_c=t, e_bat_wh=e, t_fr_age_s=t_age, e_bat_age_s=e_age)
+        served = obs.served
+        if served is not None and c.flow_meter_error_pct:
+            drift = c.flow_meter_error_pct / 100.0
+            served = replace(served, charge_wh=served.charge_wh * (1.0 + drift),
+                             discharge_wh=served.discharge_wh * (1.0 - drift))
+        return replace(obs, t_fr_c=t, e_bat_wh=e, t_fr_age_s=t_age, e_bat_age_s=e_age,
+                       served=served)
 
     def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
         return self.plant.apply(command, now)

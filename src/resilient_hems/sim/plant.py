@@ -11,6 +11,10 @@ Three choices the paper leaves open are made here and documented in REPRODUCTION
   an inverter at its low-voltage disconnect does, and exactly the paper's baseline rule of
   energising the loads only if the combined demand is covered), ``shed_secondary`` sheds
   the secondary circuit first and keeps the fridge if that alone can be supplied.
+* Fridge door openings (``[faults] door_openings_per_day``, seeded, between 07:00 and
+  22:00) are a disturbance the controller's models do not know: each adds
+  ``door_opening_heat_j / C_fr`` to the fridge's temperature at the end of its step (a
+  pulse: an opening lasts seconds, a step minutes).
 * Whether the fridge *could* have had power in a step (``fridge_power_available``, what
   the food-safety CDC rule counts, :mod:`resilient_hems.food_safety`) is decided whatever
   was commanded: not when the AC bus was down (a brown-out shortfall), nor when PV plus
@@ -24,11 +28,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, Shortfall
 from resilient_hems.exogenous import Exogenous
-from resilient_hems.messages import Command, Observation
+from resilient_hems.fault_streams import DOOR, fault_stream
+from resilient_hems.messages import Command, Observation, Served
 from resilient_hems.models.battery import (
     BatteryParams,
     battery_params,
@@ -105,19 +111,26 @@ class Plant(Protocol):
         ...
 
 
+FULL_TOL_WH = 1e-6
+"""A battery within this of its upper limit is full, as its charge controller reports [Wh]."""
+
+
 class SimulatedPlant:
     """The plant model driven by the exogenous truth; its sensors read the true state."""
 
-    def __init__(self, params: PlantParams, exo: Exogenous, t_fr0_c: float, e_bat0_wh: float):
+    def __init__(self, params: PlantParams, exo: Exogenous, t_fr0_c: float, e_bat0_wh: float,
+                 door_gain_c: np.ndarray | None = None):
         self.params, self.exo = params, exo
+        self.door_gain_c = np.zeros(len(exo.times)) if door_gain_c is None else door_gain_c
         self.t_fr_c, self.e_bat_wh = t_fr0_c, e_bat0_wh
         self._k = 0
+        self._served: Served | None = None
 
     @classmethod
     def of(cls, cfg: ScenarioConfig, exo: Exogenous) -> SimulatedPlant:
         """The plant of a scenario, in its initial state."""
         return cls(plant_params(cfg), exo, cfg.fridge.initial_temp_c,
-                   cfg.battery.initial_energy_wh)
+                   cfg.battery.initial_energy_wh, door_openings_c(cfg, exo.times))
 
     def _step(self, now: pd.Timestamp) -> int:
         k = self._k
@@ -128,17 +141,40 @@ class SimulatedPlant:
     def observe(self, now: pd.Timestamp) -> Observation:
         k = self._step(now)
         return Observation(k=k, time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
-                           pv_last_wh=self.exo.pv_wh[k - 1] if k else float("nan"))
+                           pv_last_wh=self.exo.pv_wh[k - 1] if k else float("nan"),
+                           served=self._served)
 
     def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
         k, exo, p = self._step(now), self.exo, self.params
         res = plant_step(self.t_fr_c, self.e_bat_wh, command, exo.pv_wh[k], exo.t_house_c[k],
-                         exo.secondary_wh[k], p)
+                         exo.secondary_wh[k], p, self.door_gain_c[k])
         done = PlantStep(t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh, t_house_c=exo.t_house_c[k],
                          pv_potential_wh=exo.pv_wh[k], secondary_demand_wh=exo.secondary_wh[k],
                          fridge_energy_wh=res.fridge_on * p.fridge.energy_on_wh, result=res)
         self.t_fr_c, self.e_bat_wh, self._k = res.t_fr_c, res.e_bat_wh, k + 1
+        self._served = Served(res.fridge_on, res.secondary_on, res.charge_wh, res.discharge_wh,
+                              battery_full=res.e_bat_wh >= p.battery.e_hi_wh - FULL_TOL_WH)
         return done
+
+
+DOOR_HOURS = (7.0, 22.0)
+"""When the family opens the fridge (local clock) [h]."""
+
+
+def door_openings_c(cfg: ScenarioConfig, times: pd.DatetimeIndex) -> np.ndarray:
+    """The temperature each step's door openings add to the fridge at its end [degC]: a
+    Poisson number of openings per step at ``door_openings_per_day`` spread over
+    DOOR_HOURS, from the faults' seed (their own stream)."""
+    f = cfg.faults
+    gain = np.zeros(len(times))
+    if f.door_openings_per_day <= 0:
+        return gain
+    hours = np.asarray(times.hour + times.minute / 60.0, dtype=float)
+    awake = (hours >= DOOR_HOURS[0]) & (hours < DOOR_HOURS[1])
+    per_step = f.door_openings_per_day * cfg.simulation.step_s / 3600.0 / (
+        DOOR_HOURS[1] - DOOR_HOURS[0])
+    openings = fault_stream(f, DOOR).poisson(per_step, len(times)) * awake
+    return openings * f.door_opening_heat_j / cfg.fridge.capacitance_j_per_c
 
 
 def _served(cmd: Command, secondary_wh: float, p: PlantParams) -> tuple[int, int, float]:
@@ -154,8 +190,10 @@ def plant_step(
     t_house_c: float,
     secondary_wh: float,
     p: PlantParams,
+    door_gain_c: float = 0.0,
 ) -> StepResult:
-    """Advance the plant one step under ``cmd`` with PV potential ``pv_wh``."""
+    """Advance the plant one step under ``cmd`` with PV potential ``pv_wh``; the door's
+    openings add ``door_gain_c`` to the fridge at the step's end."""
     b = p.battery
     available = pv_wh + discharge_wh(
         float("inf"), e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
@@ -183,7 +221,7 @@ def plant_step(
         d = discharge_wh(load - pv_wh, e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge)
         pv_used = pv_wh
     return StepResult(
-        t_fr_c=float(next_temperature_c(t_fr_c, fr, t_house_c, p.fridge)),
+        t_fr_c=float(next_temperature_c(t_fr_c, fr, t_house_c, p.fridge)) + door_gain_c,
         e_bat_wh=next_energy_wh(e_bat_wh, c, d, b.eta_charge, b.eta_discharge),
         fridge_on=fr,
         secondary_on=s,

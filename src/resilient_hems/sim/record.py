@@ -6,7 +6,10 @@ The schema is :class:`Col`: a column's name carries its unit (``_c``, ``_wh``, `
 suffix: a 0/1 flag, a count or a label), and :data:`DTYPES` its type. ``t_fr_c`` and
 ``e_bat_wh`` are the true state at the step's start, ``measured_*`` what the controller was
 given, ``cmd_*`` what it commanded, ``plant_*`` what the plant did, ``*_next_*`` the state
-at the step's end.
+at the step's end, ``est_*`` the estimator's state (mean and standard deviation) the
+controller planned from, and ``forecast_pv_*h_wh`` the forecaster's PV, as it said it
+before any repair, for the step ending 1, 6 and 24 h after the step's start (NaN where the
+forecast did not reach or had a hole).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from resilient_hems.messages import Decision, Observation
+from resilient_hems.messages import Decision, Forecast, Observation, StateEstimate
 from resilient_hems.sim.plant import PlantStep
 
 
@@ -59,6 +62,13 @@ class Col(StrEnum):
     E_BAT_NEXT_WH = "e_bat_next_wh"
     SECONDARY_SERVED_WH = "secondary_served_wh"
     FRIDGE_ENERGY_WH = "fridge_energy_wh"  # energy the compressor drew [Wh]
+    EST_T_FR_C = "est_t_fr_c"  # the estimate the controller planned from [degC]
+    EST_T_FR_SD_C = "est_t_fr_sd_c"  # its standard deviation [degC]
+    EST_E_BAT_WH = "est_e_bat_wh"  # NaN: the battery not seen [Wh]
+    EST_E_BAT_SD_WH = "est_e_bat_sd_wh"
+    FORECAST_PV_1H_WH = "forecast_pv_1h_wh"  # PV forecast for the step ending 1 h on [Wh]
+    FORECAST_PV_6H_WH = "forecast_pv_6h_wh"
+    FORECAST_PV_24H_WH = "forecast_pv_24h_wh"
 
 
 _INT = {Col.CMD_U_FR, Col.CMD_U_S, Col.CMD_CHARGE, Col.CMD_DISCHARGE, Col.PLANT_FRIDGE_ON,
@@ -69,15 +79,31 @@ DTYPES: dict[Col, str] = {
 }
 """The type of every column."""
 
-MAY_BE_NAN = (Col.OBJECTIVE, Col.SOLVE_GAP, Col.MEASURED_T_FR_C, Col.MEASURED_E_BAT_WH)
-"""Columns in which NaN (or inf) is a value (no plan, no reading), not a defect."""
+FORECAST_LEADS_H = (1, 6, 24)
+"""Leads of the recorded PV forecasts [h]: ``Col.FORECAST_PV_*H_WH``, in this order."""
+
+MAY_BE_NAN = (Col.OBJECTIVE, Col.SOLVE_GAP, Col.MEASURED_T_FR_C, Col.MEASURED_E_BAT_WH,
+              Col.EST_E_BAT_WH, Col.EST_E_BAT_SD_WH, Col.FORECAST_PV_1H_WH,
+              Col.FORECAST_PV_6H_WH, Col.FORECAST_PV_24H_WH)
+"""Columns in which NaN (or inf) is a value (no plan, no reading, no estimate of a battery
+never seen, a forecast that did not reach), not a defect."""
 
 StepRecord = tuple[Any, ...]
 """One row: the values of :class:`Col`'s columns, in order."""
 
 
-def step_record(obs: Observation, decision: Decision, step: PlantStep) -> StepRecord:
-    """The row of one step."""
+def pv_at_leads(forecast: Forecast, step_s: int) -> tuple[float, ...]:
+    """The forecast's PV for the steps ending ``FORECAST_LEADS_H`` after its first step's
+    start (index lead / step - 1; NaN beyond its end) [Wh]."""
+    n = len(forecast.pv_wh)
+    return tuple(float(forecast.pv_wh[i]) if (i := h * 3600 // step_s - 1) < n else float("nan")
+                 for h in FORECAST_LEADS_H)
+
+
+def step_record(obs: Observation, estimate: StateEstimate, pv_forecast: tuple[float, ...],
+                decision: Decision, step: PlantStep) -> StepRecord:
+    """The row of one step; ``pv_forecast``: the forecast's PV at the recorded leads
+    (:func:`pv_at_leads`)."""
     cmd, res = decision.command, step.result
     return (
         step.t_fr_c, step.e_bat_wh, step.t_house_c, obs.t_fr_c, obs.e_bat_wh,
@@ -90,6 +116,8 @@ def step_record(obs: Observation, decision: Decision, step: PlantStep) -> StepRe
         res.house_load_wh, res.pv_used_wh,
         res.pv_spilled_wh, res.charge_wh, res.discharge_wh, res.t_fr_c, res.e_bat_wh,
         res.secondary_on * step.secondary_demand_wh, step.fridge_energy_wh,
+        estimate.t_fr_c, estimate.t_fr_sd_c, estimate.e_bat_wh, estimate.e_bat_sd_wh,
+        *pv_forecast,
     )
 
 

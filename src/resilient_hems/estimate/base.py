@@ -1,0 +1,82 @@
+"""The one interface every state estimator implements, ``estimate(observation,
+forecast)``, what counts as a valid reading, and :func:`make_estimator`, which builds the
+scenario's.
+
+An estimator sees each step's observation (the readings, their ages, and what the plant
+served over the step before: ``Observation.served``) and the forecast made at that step
+(its house temperature for the coming step is what the fridge model needs to predict the
+next one). Its models are the scenario's physical ones (``[fridge]``, ``[battery]``), not
+a controller variant's planning model: the paper's lossless planning model is a choice of
+what to plan with, not a belief about the house.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from resilient_hems.config import ScenarioConfig
+from resilient_hems.messages import Forecast, Observation, StateEstimate
+from resilient_hems.models.battery import BatteryParams, battery_params
+from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics
+
+T_FR_RANGE_C = (-30.0, 60.0)  # what a fridge thermometer can plausibly read [degC]
+E_BAT_MARGIN = 1.05  # a battery reading up to 5 % above capacity is still plausible
+
+
+class Estimator(Protocol):
+    """Anything that turns an observation into the state a controller plans from."""
+
+    def estimate(self, obs: Observation, forecast: Forecast) -> StateEstimate: ...
+
+
+@dataclass(frozen=True)
+class EstimatorModel:
+    """What an estimator knows of the house: the fridge's and the battery's models over one
+    step, the fridge's band (its middle is the prior before any reading), what makes a
+    reading valid, and the sensors' noise [degC, Wh] (sd; 0: exact)."""
+
+    fridge: FridgeDynamics
+    battery: BatteryParams
+    t_lo_c: float
+    t_hi_c: float
+    max_age_s: float
+    fridge_sensor_sd_c: float
+    battery_sensor_sd_wh: float
+    prior_t_fr_c: float | None = None  # None: the band's middle
+
+    @property
+    def prior_c(self) -> float:
+        """The fridge before any reading: a fridge its own thermostat kept in band is within
+        half a band of the middle."""
+        return 0.5 * (self.t_lo_c + self.t_hi_c) if self.prior_t_fr_c is None else (
+            self.prior_t_fr_c)
+
+    def t_fr_valid(self, obs: Observation) -> bool:
+        return _valid(obs.t_fr_c, T_FR_RANGE_C, obs.t_fr_age_s, self.max_age_s)
+
+    def e_bat_valid(self, obs: Observation) -> bool:
+        bounds = (0.0, E_BAT_MARGIN * self.battery.e_hi_wh)
+        return _valid(obs.e_bat_wh, bounds, obs.e_bat_age_s, self.max_age_s)
+
+
+def _valid(value: float, bounds: tuple[float, float], age_s: float, max_age_s: float) -> bool:
+    """Missing (NaN), out of physical range or older than ``max_age_s``: not valid."""
+    lo, hi = bounds
+    return math.isfinite(value) and lo <= value <= hi and age_s <= max_age_s
+
+
+def estimator_model(cfg: ScenarioConfig, prior_t_fr_c: float | None = None) -> EstimatorModel:
+    """The estimator's view of a scenario's house."""
+    step = cfg.simulation.step_s
+    return EstimatorModel(
+        fridge=fridge_dynamics(cfg.fridge, step),
+        battery=battery_params(cfg.battery, step),
+        t_lo_c=cfg.fridge.t_low_c,
+        t_hi_c=cfg.fridge.t_high_c,
+        max_age_s=cfg.supervisor.max_measurement_age_s,
+        fridge_sensor_sd_c=cfg.faults.sensor_noise_c,
+        battery_sensor_sd_wh=cfg.faults.sensor_noise_wh,
+        prior_t_fr_c=prior_t_fr_c,
+    )
