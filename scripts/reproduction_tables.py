@@ -5,6 +5,8 @@ no number in it is typed by hand (issue 18, item 13).
                                                                # hems sizing (about 1 min)
     python scripts/reproduction_tables.py --resilience DIR     # also the year's table, from
                                                                # a finished hems resilience
+    python scripts/reproduction_tables.py --forecast-error DIR --sensing DIR
+                                                               # the studies of issue 19
     python scripts/reproduction_tables.py --check              # exit 1 if the file differs
 
 ``--reproduce DIR`` / ``--sizing DIR`` use finished output folders instead of running the
@@ -43,6 +45,9 @@ def main() -> int:
     parser.add_argument("--reproduce", type=Path, help="a finished hems reproduce folder")
     parser.add_argument("--sizing", type=Path, help="a finished hems sizing folder")
     parser.add_argument("--resilience", type=Path, help="a finished hems resilience folder")
+    parser.add_argument("--forecast-error", type=Path,
+                        help="a finished hems study forecast-error folder")
+    parser.add_argument("--sensing", type=Path, help="a finished hems study sensing folder")
     parser.add_argument("--check", action="store_true", help="compare, do not write")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -53,7 +58,9 @@ def main() -> int:
         if sizing is None:
             sizing = run_sizing(ScenarioConfig(), Path(tmp) / "sizing",
                                 controllers=SIZING_CONTROLLERS)
-    blocks = render_blocks(repro, sizing, _load(args.resilience, "summary.json"))
+    blocks = render_blocks(repro, sizing, _load(args.resilience, "summary.json"),
+                           _load(args.forecast_error, "forecast_error.json"),
+                           _load(args.sensing, "sensing.json"))
     old = DOCUMENT.read_text()
     new = replace_blocks(old, blocks)
     if args.check:

@@ -32,6 +32,14 @@ def test_config_show_is_valid_toml_with_the_paper_defaults():
         ("[fridge]\nt_low_c = 5.0\nt_high_c = 4.0\n", "must be below t_high_c"),
         ("[controler]\nweights = 'paper'\n", "controler"),
         ("[weather]\npath = 'no/such/file.csv'\n", "no/such/file.csv"),
+        ("[forecast]\nkind = 'crystal_ball'\n", "forecast.kind = \"crystal_ball\""),
+        ("[forecast]\npv_error_pct = -10\n", "forecast.pv_error_pct = -10"),
+        ("[forecast]\nseed = 1.5\n", "forecast.seed = 1.5"),
+        ("[estimator]\nkind = 'oracle'\n", "estimator.kind = \"oracle\""),
+        ("[estimator]\nfridge_sensor = 'no'\n", "estimator.fridge_sensor = \"no\""),
+        ("[estimator]\nfridge_process_sd_c = nan\n", "estimator.fridge_process_sd_c = nan"),
+        ("[controller]\nrobust = 'very'\n", "controller.robust = \"very\""),
+        ("[faults]\ndoor_openings_per_day = 1e9\n", "faults.door_openings_per_day"),
     ],
 )
 def test_bad_input_gives_one_message_and_exit_2(tmp_path, toml, needle):

@@ -5,6 +5,8 @@ drift. Expectations are written out here: the plant's recursion, the counted ene
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -14,9 +16,13 @@ from resilient_hems.control.factory import resolve
 from resilient_hems.estimate import make_estimator
 from resilient_hems.estimate.sensors import MissingSensors
 from resilient_hems.messages import Command, Forecast, Observation, Served, StateSource
+from resilient_hems.models.doors import DOOR_HOURS, door_disturbance_sd_c, door_openings_c
 from resilient_hems.models.fridge import fridge_dynamics
-from resilient_hems.sim.plant import DOOR_HOURS, door_openings_c, plant_params, plant_step
+from resilient_hems.sim.plant import plant_params, plant_step
+from resilient_hems.studies.engine import Engine
+from resilient_hems.studies.reproduction_doc import sensing_table
 from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.sensing import QUICK, RESULTS, TABLE, SensingSpec, run_sensing
 
 DAY = ScenarioConfig().updated(simulation={"days": 1.0})
 FR = fridge_dynamics(DAY.fridge, DAY.simulation.step_s)
@@ -103,3 +109,34 @@ def test_the_anchor_is_a_reading_of_full_and_open_loop_between():
     third = est.estimate(Observation(2, t, 2.0, 123.0, served=full), fc)
     assert (third.e_bat_wh, third.e_bat_source) == (DAY.battery.capacity_wh,
                                                      StateSource.MEASURED)
+
+
+def test_the_door_statistics_an_estimator_is_tuned_with():
+    """15 openings a day over the 15 daytime hours at 10 min: 1/6 an opening a step, each
+    exactly 1 degC; the second moment of a Poisson count is lam (1 + lam)."""
+    cfg = DAY.updated(faults={"door_openings_per_day": 15, "door_opening_heat_j": 8937.4})
+    assert DOOR_HOURS[1] - DOOR_HOURS[0] == 15
+    assert door_disturbance_sd_c(cfg) == pytest.approx(np.sqrt(7) / 6, rel=1e-12)
+    assert door_disturbance_sd_c(DAY) == 0.0
+
+
+def test_the_sensing_study_tabulates_every_configuration_and_resumes(tmp_path):
+    spec = SensingSpec.quick()
+    first = run_sensing(spec, tmp_path, Engine(workers=0))
+    assert first.computed == 6 and len(first.rows) == 6
+    table = {(e["sensing"], e["controller"]): e for e in first.summary["summary"]}
+    assert set(table) == {(s, c) for s in QUICK for c in ("baseline", "mpc")}
+    # the exact sensors: the estimate is the truth; noisy: about the sensor's 0.5 degC
+    assert table[("exact", "mpc")]["est_t_fr_rmse_c_mean"] == 0.0
+    noisy = table[("noisy", "mpc")]["est_t_fr_rmse_c_mean"]
+    assert 0.4 < noisy < 0.6
+    assert table[("noisy+kalman", "mpc")]["est_t_fr_rmse_c_mean"] < noisy
+    md = (tmp_path / TABLE).read_text()
+    assert sum(line.startswith("| ") for line in md.splitlines()) == 1 + 6  # header, rows
+    doc = sensing_table(json.loads((tmp_path / RESULTS).read_text()))
+    assert "1 days from 2017-09-11, seeds 0" in doc
+    assert doc.count("| noisy+kalman |") == 2  # REPRODUCTION.md's block: both controllers
+    again = run_sensing(spec, tmp_path, Engine(workers=0))
+    assert (again.computed, again.skipped) == (0, 6)
+    cols = ["key", "fridge_violation_h_per_day", "est_t_fr_rmse_c"]
+    pd.testing.assert_frame_equal(again.rows[cols], first.rows[cols])

@@ -17,7 +17,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from resilient_hems.cli import resilience, sizing
+from resilient_hems.cli import resilience, sizing, study
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
@@ -36,6 +36,7 @@ config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration."
 app.add_typer(config_app, name="config")
 app.add_typer(resilience.app)
 app.add_typer(sizing.app)
+app.add_typer(study.app, name="study")
 
 
 @config_app.command("show")

@@ -5,6 +5,7 @@ progress bars, the consoles and the --config option."""
 from __future__ import annotations
 
 import math
+import os
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -60,6 +61,27 @@ def user_errors(out: Path | None = None) -> Iterator[None]:
         raise typer.Exit(2) from None
     finally:
         warnings.showwarning = shown
+
+
+CPUS = os.cpu_count() or 1
+"""The default number of a study's local workers."""
+
+WorkersOpt = Annotated[int, typer.Option(
+    min=0, help="local worker processes (0: run in this process)")]
+SchedulerOpt = Annotated[str | None, typer.Option(
+    help="address of an existing Dask scheduler (tcp://HOST:PORT), used as it is; one that "
+         "does not answer within 5 s is an error")]
+BatchOpt = Annotated[int, typer.Option(min=1, help="rows per Parquet part")]
+FlushOpt = Annotated[float, typer.Option(
+    min=0.05, help="longest time a finished row waits to be written [s]")]
+RetryOpt = Annotated[bool, typer.Option(
+    "--retry-errors", help="rerun the tasks recorded as failed")]
+"""The options of a study on the task engine (``studies.engine.Engine``)."""
+
+
+def controller_names(text: str) -> tuple[str, ...]:
+    """``--controllers``' comma list, each name once, in order."""
+    return tuple(dict.fromkeys(c.strip() for c in text.split(",") if c.strip()))
 
 
 def note(text: str) -> None:

@@ -10,10 +10,10 @@ ignored: closing takes a few seconds)."""
 from __future__ import annotations
 
 import functools
-import os
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -30,8 +30,15 @@ from rich.progress import (
 from rich.table import Table
 
 from resilient_hems.cli.common import (
+    CPUS,
+    BatchOpt,
     ConfigOpt,
+    FlushOpt,
+    RetryOpt,
+    SchedulerOpt,
     UserError,
+    WorkersOpt,
+    controller_names,
     err_console,
     log_progress,
     note,
@@ -150,6 +157,43 @@ def print_summary(summary: dict[str, Any]) -> None:
                           f"${answer['cost_saved_more_than_usd']:.0f}")
 
 
+@contextmanager
+def task_progress(name: str) -> Iterator[Callable[[int, int], None]]:
+    """A progress callback for a study's tasks: a bar with the time left in a terminal
+    (tasks found done on disk are kept out of the speed), plain lines in a log."""
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
+                  console=err_console, disable=not err_console.is_terminal) as bars:
+        bar = bars.add_task(name, total=None)
+        started = False
+        log = None if err_console.is_terminal else log_progress(name)
+
+        def progress(done: int, total: int) -> None:
+            nonlocal started
+            if log is not None:
+                log(done, total)
+                return
+            if not started:
+                bars.reset(bar, total=total, completed=done)
+                started = True
+            bars.update(bar, completed=done)
+
+        yield progress
+
+
+def run_study(run: Callable[[Callable[[int, int], None]], Any], name: str = "runs") -> Any:
+    """``run(progress)`` with a progress bar of its tasks (``name``); a study folder in use
+    by another run or a scheduler that cannot be used is a user's error (one line)."""
+    from resilient_hems.studies.engine import SchedulerError
+    from resilient_hems.studies.store import StudyLocked
+
+    with task_progress(name) as progress:
+        try:
+            return run(progress)
+        except (StudyLocked, SchedulerError) as err:
+            raise UserError(str(err)) from None
+
+
 def interruptible(command: Callable[..., None]) -> Callable[..., None]:
     """``command`` ending on SIGINT or SIGTERM with one line, "interrupted: N of M tasks
     stored; rerun the same command to resume" (from ``StudyInterrupted``), and exit code
@@ -186,20 +230,15 @@ def resilience(
     tolerance_h: Annotated[float, typer.Option(
         min=0, max=24, help="a window within tolerance has at most this not served [h/day]")
     ] = 0.25,
-    workers: Annotated[int, typer.Option(
-        min=0, help="local worker processes (0: run in this process)")] = os.cpu_count() or 1,
-    scheduler: Annotated[str | None, typer.Option(
-        help="address of an existing Dask scheduler (tcp://HOST:PORT), used as it is; one "
-             "that does not answer within 5 s is an error")] = None,
+    workers: WorkersOpt = CPUS,
+    scheduler: SchedulerOpt = None,
     cheapest: Annotated[str | None, typer.Option(
         help='target, e.g. "fridge_ok>=0.95" (fridge_ok, fridge_ok_tol, food_ok_usda, '
              "food_ok_cdc: shares in [0, 1])")] = None,
     controller: Annotated[str, typer.Option(help="the controller --cheapest is for")] = "mpc",
-    batch: Annotated[int, typer.Option(min=1, help="rows per Parquet part")] = 50,
-    flush_s: Annotated[float, typer.Option(
-        min=0.05, help="longest time a finished row waits to be written [s]")] = 5.0,
-    retry_errors: Annotated[bool, typer.Option(
-        "--retry-errors", help="rerun the tasks recorded as failed")] = False,
+    batch: BatchOpt = 50,
+    flush_s: FlushOpt = 5.0,
+    retry_errors: RetryOpt = False,
     config: ConfigOpt = None,
 ) -> None:
     """Outages from every (k-th) day of the year for a grid of sizes, on Dask.
@@ -211,13 +250,12 @@ def resilience(
     from resilient_hems.studies.resilience import (
         Engine,
         ResilienceSpec,
-        SchedulerError,
         run_resilience,
     )
-    from resilient_hems.studies.resilience_results import StudyLocked, TargetError, parse_target
+    from resilient_hems.studies.resilience_results import TargetError, parse_target
 
     with user_errors(out):
-        names = tuple(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip()))
+        names = controller_names(controllers)
         bad = [c for c in names if c not in VARIANTS]
         if bad or not names:
             raise UserError(f"--controllers {controllers!r}: unknown {', '.join(bad) or '(none)'}"
@@ -239,28 +277,9 @@ def resilience(
         spec = ResilienceSpec(base, grid, names, days, every_days, tolerance_h)
         engine = Engine(workers, scheduler, batch, flush_s, retry_errors)
         t0 = time.perf_counter()
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
-                      console=err_console, disable=not err_console.is_terminal) as bars:
-            bar = bars.add_task("windows", total=None)
-            started = False
-            log = None if err_console.is_terminal else log_progress("windows")
-
-            def progress(done: int, total: int) -> None:
-                nonlocal started
-                if log is not None:
-                    log(done, total)
-                    return
-                if not started:  # tasks found done are no speed: keep them out of "left"
-                    bars.reset(bar, total=total, completed=done)
-                    started = True
-                bars.update(bar, completed=done)
-
-            try:
-                result = run_resilience(spec, out, engine, progress, target=target,
-                                        target_controller=controller, notes=note)
-            except (StudyLocked, SchedulerError) as err:
-                raise UserError(str(err)) from None
+        result = run_study(lambda progress: run_resilience(
+            spec, out, engine, progress, target=target, target_controller=controller,
+            notes=note), "windows")
         print_summary(result.summary)
         study = result.summary["study"]
         out_console.print(

@@ -19,6 +19,7 @@ from typing import Protocol
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.messages import Forecast, Observation, StateEstimate
 from resilient_hems.models.battery import BatteryParams, battery_params
+from resilient_hems.models.doors import door_disturbance_sd_c
 from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics
 
 T_FR_RANGE_C = (-30.0, 60.0)  # what a fridge thermometer can plausibly read [degC]
@@ -45,6 +46,9 @@ class EstimatorModel:
     fridge_sensor_sd_c: float
     battery_sensor_sd_wh: float
     prior_t_fr_c: float | None = None  # None: the band's middle
+    # the family's door openings as the fridge model's error per step: the root mean square
+    # of the heat they add in a daytime step [degC] (``door_disturbance_sd_c``)
+    door_sd_c: float = 0.0
 
     @property
     def prior_c(self) -> float:
@@ -52,6 +56,11 @@ class EstimatorModel:
         half a band of the middle."""
         return 0.5 * (self.t_lo_c + self.t_hi_c) if self.prior_t_fr_c is None else (
             self.prior_t_fr_c)
+
+    def fridge_process_var_c2(self, process_sd_c: float) -> float:
+        """The fridge model's error variance per step [degC^2]: ``[estimator]``'s process
+        noise and the family's door openings (``models.doors``)."""
+        return process_sd_c ** 2 + self.door_sd_c ** 2
 
     def t_fr_valid(self, obs: Observation) -> bool:
         return _valid(obs.t_fr_c, T_FR_RANGE_C, obs.t_fr_age_s, self.max_age_s)
@@ -79,4 +88,6 @@ def estimator_model(cfg: ScenarioConfig, prior_t_fr_c: float | None = None) -> E
         fridge_sensor_sd_c=cfg.faults.sensor_noise_c,
         battery_sensor_sd_wh=cfg.faults.sensor_noise_wh,
         prior_t_fr_c=prior_t_fr_c,
+        door_sd_c=door_disturbance_sd_c(cfg),
     )
+

@@ -4,7 +4,9 @@ the battery's, each fed the step's reading when it is valid.
 Fridge (state T [degC]). Predict through the fridge model with the compressor as it was
 served and the house temperature the forecast gave for the step just served (the ``none``
 estimator's ``house_temperature_for_step``): ``T = a T + b_on_c u + d T_house``,
-``P = a^2 P + Q`` with ``Q = fridge_process_sd_c^2``. Update with a valid reading ``z``:
+``P = a^2 P + Q`` with ``Q = fridge_process_sd_c^2`` plus the family's door openings
+second moment per step (``models.doors.door_disturbance_sd_c``: the house's habits, not
+their realisation). Update with a valid reading ``z``:
 ``K = P / (P + R)``, ``T += K (z - T)``, ``P = (1 - K) P`` with
 ``R = max(sensor noise, min_fridge_sensor_sd_c)^2``.
 
@@ -102,7 +104,7 @@ class KalmanEstimator:
         if last is not None and served is not None and math.isfinite(self._t_house_c):
             mean, var, _, unread = last
             mean = float(next_temperature_c(mean, served.fridge_on, self._t_house_c, m.fridge))
-            var = m.fridge.a ** 2 * var + self.cfg.fridge_process_sd_c ** 2
+            var = m.fridge.a ** 2 * var + m.fridge_process_var_c2(self.cfg.fridge_process_sd_c)
             if not valid:
                 return mean, var, StateSource.MODEL, unread + 1
             if self._t_read:

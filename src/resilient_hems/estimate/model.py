@@ -51,8 +51,8 @@ class ModelEstimator:
             mean, var, _, unread = self._t
             mean = float(next_temperature_c(mean, served.fridge_on, self._t_house_c, m.fridge))
             a = m.fridge.a
-            t = (mean, a * a * var + self.cfg.fridge_process_sd_c ** 2, StateSource.MODEL,
-                 unread + 1)
+            t = (mean, a * a * var + m.fridge_process_var_c2(self.cfg.fridge_process_sd_c),
+                 StateSource.MODEL, unread + 1)
         else:
             half = 0.5 * (m.t_hi_c - m.t_lo_c)
             unread = 0 if self._t is None else self._t[3]

@@ -61,6 +61,24 @@ def results_rows(summary: dict[str, dict[str, Any]], paper: dict[str, dict[str, 
     return cols, rows
 
 
+def spread_cell(e: Mapping[str, Any], col: str, fmt: str = ".2f") -> str:
+    """``mean (min–max)`` of a study's summary entry (``col_mean``, ``col_min``,
+    ``col_max``), the mean alone where they agree, "–" without one."""
+    mean, lo, hi = e[f"{col}_mean"], e[f"{col}_min"], e[f"{col}_max"]
+    if mean is None:
+        return "–"
+    text = format(mean, fmt)
+    return text if lo == hi else f"{text} ({format(lo, fmt)}–{format(hi, fmt)})"
+
+
+def share_cell(e: Mapping[str, Any], col: str) -> str:
+    """A food verdict's share of the runs judged safe (``col_mean``), and how many runs had
+    no verdict (``col_unknown``: unknown, never safe)."""
+    mean, unknown = e[f"{col}_mean"], e[f"{col}_unknown"]
+    text = "–" if mean is None else f"{100 * mean:.0f} %"
+    return text + (f" ({unknown} unknown)" if unknown else "")
+
+
 def markdown(cols: list[str], rows: list[list[str]]) -> str:
     """A Markdown table."""
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

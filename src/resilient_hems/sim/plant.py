@@ -33,7 +33,6 @@ import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, Shortfall
 from resilient_hems.exogenous import Exogenous
-from resilient_hems.fault_streams import DOOR, fault_stream
 from resilient_hems.messages import Command, Observation, Served
 from resilient_hems.models.battery import (
     BatteryParams,
@@ -42,6 +41,7 @@ from resilient_hems.models.battery import (
     discharge_wh,
     next_energy_wh,
 )
+from resilient_hems.models.doors import door_openings_c
 from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics, next_temperature_c
 
 
@@ -155,26 +155,6 @@ class SimulatedPlant:
         self._served = Served(res.fridge_on, res.secondary_on, res.charge_wh, res.discharge_wh,
                               battery_full=res.e_bat_wh >= p.battery.e_hi_wh - FULL_TOL_WH)
         return done
-
-
-DOOR_HOURS = (7.0, 22.0)
-"""When the family opens the fridge (local clock) [h]."""
-
-
-def door_openings_c(cfg: ScenarioConfig, times: pd.DatetimeIndex) -> np.ndarray:
-    """The temperature each step's door openings add to the fridge at its end [degC]: a
-    Poisson number of openings per step at ``door_openings_per_day`` spread over
-    DOOR_HOURS, from the faults' seed (their own stream)."""
-    f = cfg.faults
-    gain = np.zeros(len(times))
-    if f.door_openings_per_day <= 0:
-        return gain
-    hours = np.asarray(times.hour + times.minute / 60.0, dtype=float)
-    awake = (hours >= DOOR_HOURS[0]) & (hours < DOOR_HOURS[1])
-    per_step = f.door_openings_per_day * cfg.simulation.step_s / 3600.0 / (
-        DOOR_HOURS[1] - DOOR_HOURS[0])
-    openings = fault_stream(f, DOOR).poisson(per_step, len(times)) * awake
-    return openings * f.door_opening_heat_j / cfg.fridge.capacitance_j_per_c
 
 
 def _served(cmd: Command, secondary_wh: float, p: PlantParams) -> tuple[int, int, float]:

@@ -24,7 +24,13 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from resilient_hems.control.factory import VARIANTS
-from resilient_hems.report.tables import food_verdict, markdown, results_rows
+from resilient_hems.report.tables import (
+    food_verdict,
+    markdown,
+    results_rows,
+    share_cell,
+    spread_cell,
+)
 from resilient_hems.studies.sizing import table_rows
 
 BLOCK = re.compile(
@@ -149,12 +155,49 @@ def resilience_table(summary: Mapping[str, Any]) -> str:
     return caption + markdown(cols, rows)
 
 
+def forecast_error_table(results: Mapping[str, Any]) -> str:
+    """The study's summary, from ``hems study forecast-error``'s ``forecast_error.json``:
+    mean (min–max) over seeds and windows."""
+    cols = ["window", "forecaster", "error %", "measured error %", "controller",
+            "violation h/day", "not served h/day", "secondary not served %",
+            "food safe USDA", "food safe CDC"]
+    rows = [[e["window"], e["forecaster"],
+             "–" if e["error_pct"] is None else f"{e['error_pct']:g}",
+             spread_cell(e, "pv_error_measured_pct", ".0f"), e["controller"],
+             spread_cell(e, "fridge_violation_h_per_day", ".2f"),
+             spread_cell(e, "fridge_not_served_h_per_day", ".2f"),
+             spread_cell(e, "secondary_not_served_pct", ".1f"),
+             share_cell(e, "food_safe_usda"), share_cell(e, "food_safe_cdc")]
+            for e in results["summary"]]
+    study = results["study"]
+    irma, *year = study["windows"]
+    caption = (f"{study['tasks']} runs: the Irma window ({irma['start'][:10]}, "
+               f"{irma['days']:g} d)" + (f" and {len(year)} windows of {year[0]['days']:g} d "
+                                         f"from every {study['year_every_days']}th day of "
+                                         "2017" if year else "")
+               + "; mean (min–max) over the seeds and windows:\n\n")
+    return caption + markdown(cols, rows)
+
+
+def sensing_table(results: Mapping[str, Any]) -> str:
+    """The study's table, from ``hems study sensing``'s ``sensing.json``."""
+    from resilient_hems.studies.sensing import TABLE_COLUMNS, table_rows
+
+    study = results["study"]
+    caption = (f"{study['days']:g} days from {study['start'][:10]}, seeds "
+               f"{', '.join(map(str, study['seeds']))}; mean (min–max) over the seeds:\n\n")
+    return caption + markdown(list(TABLE_COLUMNS), table_rows(results["summary"]))
+
+
 def render_blocks(reproduce: Mapping[str, Any] | None = None,
                   sizing: Mapping[str, Any] | None = None,
-                  resilience: Mapping[str, Any] | None = None) -> dict[str, str]:
+                  resilience: Mapping[str, Any] | None = None,
+                  forecast_error: Mapping[str, Any] | None = None,
+                  sensing: Mapping[str, Any] | None = None) -> dict[str, str]:
     """The body of every block whose study output is given (the ``summary.json`` of
     ``hems reproduce`` and of ``hems resilience``, the ``sizing.json`` of ``hems sizing
-    --controllers`` with :data:`SIZING_CONTROLLERS`)."""
+    --controllers`` with :data:`SIZING_CONTROLLERS`, ``forecast_error.json`` and
+    ``sensing.json`` of ``hems study``)."""
     blocks = {}
     if reproduce is not None:
         blocks["reproduce"] = reproduce_table(reproduce)
@@ -164,4 +207,8 @@ def render_blocks(reproduce: Mapping[str, Any] | None = None,
         blocks["shed_charging"] = shed_charging_table(sizing)
     if resilience is not None:
         blocks["resilience"] = resilience_table(resilience)
+    if forecast_error is not None:
+        blocks["forecast_error"] = forecast_error_table(forecast_error)
+    if sensing is not None:
+        blocks["sensing"] = sensing_table(sensing)
     return blocks

@@ -7,105 +7,65 @@ Each (size, controller, window) is one task: :func:`run_window`, a pure function
 scattered to the workers, so no task reads a file). A task is keyed by a hash of what
 determines its result (:func:`task_key`: the full scenario TOML, the controller, the package
 version and a digest of the weather), and its row goes to the Parquet dataset
-``DIR/windows.parquet`` as tasks complete: several rows per part file, each part written
-under a temporary name and renamed, at least every ``flush_s`` seconds. A study killed at
-any moment and rerun with the same command therefore skips every task already on disk and
-ends with the same rows. A task that raises is recorded (status ``error``, the exception's
-type, text and place) and the study goes on.
+``DIR/windows.parquet`` as tasks complete. A task that raises is recorded (status
+``error``, the exception's type, text and place) and the study goes on.
 
-The engine is Dask distributed: a ``LocalCluster`` of ``workers`` single-threaded worker
-processes started by the study (or an existing cluster, ``scheduler``, used as it is: it is
-connected to first, and one that does not answer within ``connect_timeout_s`` is a
-:class:`SchedulerError` naming the address), or, with ``workers = 0``, the same tasks one
-after another in this process. The local cluster's workers are children of this process:
-Dask ends them through a pipe watched by a Python thread, which cannot run while a task
-holds the GIL, so each worker also asks the kernel to kill it when this process dies
-(``dask_setup`` below, ``studies.workers``).
-
-Interrupted (KeyboardInterrupt: Ctrl-C, or what the command makes of SIGTERM), the study
-writes the rows it holds, closes its cluster and raises :class:`StudyInterrupted` saying how
-many of its tasks are on disk. The local workers ignore SIGINT once started (a Ctrl-C
-reaches the whole process group): they end with the cluster, and print nothing.
+How the tasks run (in this process or on Dask, resumable after a kill, interruptible with
+:class:`StudyInterrupted`) is ``studies.engine``, shared with ``hems study forecast-error``;
+its names are re-exported here.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import logging
-import os
-import select
-import signal
-import socket
-import subprocess
-import sys
-import threading
 import time
-import traceback
-import warnings
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
-from resilient_hems.control.factory import VARIANTS, resolve
-from resilient_hems.interrupts import raise_if_pending
-from resilient_hems.results import prepare_output_dir, write_json
+from resilient_hems.control.factory import resolve
+from resilient_hems.results import write_json
+from resilient_hems.studies.engine import INFRASTRUCTURE_ERRORS as INFRASTRUCTURE_ERRORS
+from resilient_hems.studies.engine import (
+    Engine,
+    Notes,
+    Plan,
+    Progress,
+    TaskRunner,
+    VariantRunTask,
+    check_variants,
+    open_client,
+    task_row,
+)
+from resilient_hems.studies.engine import SchedulerError as SchedulerError
+from resilient_hems.studies.engine import StudyInterrupted as StudyInterrupted
+from resilient_hems.studies.engine import connect as connect
+from resilient_hems.studies.engine import dask_setup as dask_setup
 from resilient_hems.studies.resilience_results import (
+    _COLUMN_TYPES,
     Target,
-    WindowStore,
     cheapest_answer,
     month_table,
-    one_line,
-    read_windows,
     size_table,
 )
 from resilient_hems.studies.scenario import run_scenario
-from resilient_hems.studies.workers import die_with_parent
 from resilient_hems.systems import PAPER_SIZES, System
 from resilient_hems.weather import (
     BUNDLED_YEAR,
-    WeatherPadding,
     infer_step_s,
     read_weather,
     resample_weather,
 )
 
-if TYPE_CHECKING:
-    from distributed import Client
-
 PACKAGE_VERSION = version("resilient-hems")
 
-Progress = Callable[[int, int], None]
-"""Called with (tasks done, tasks in the study), skipped ones included."""
-
-Notes = Callable[[str], None]
-"""Told, in one line, what the study did besides computing (a damaged part set aside)."""
-
-
-INFRASTRUCTURE_ERRORS = frozenset({"KilledWorker", "CancelledError", "CommClosedError",
-                                   "FutureCancelledError"})
-"""Failures of the cluster rather than of the task: retried when the study is rerun."""
-
-
-class SchedulerError(RuntimeError):
-    """The Dask scheduler given cannot be used: not an address, or nothing answers there."""
-
-
-class StudyInterrupted(KeyboardInterrupt):
-    """The study was interrupted: ``stored`` of its ``total`` tasks are on disk (None: it
-    was interrupted before its tasks were listed); the rest run when it is rerun."""
-
-    def __init__(self, stored: int | None, total: int | None):
-        super().__init__(stored, total)
-        self.stored, self.total = stored, total
+_client = open_client  # its name when it was defined here
 
 
 @dataclass(frozen=True)
@@ -122,10 +82,7 @@ class ResilienceSpec:
     tolerance_h: float = 0.25
 
     def __post_init__(self) -> None:
-        unknown = [c for c in self.controllers if c not in VARIANTS]
-        if unknown:
-            raise ValueError(f"unknown controller(s) {', '.join(unknown)}; choose from "
-                             f"{', '.join(VARIANTS)}")
+        check_variants(self.controllers)
         names = [s.name for s in self.sizes]
         if len(set(names)) != len(names) or not names:
             raise ValueError(f"sizes need distinct names, got {names}")
@@ -134,22 +91,7 @@ class ResilienceSpec:
 
 
 @dataclass(frozen=True)
-class Engine:
-    """How tasks run: ``workers`` local worker processes (0: in this process), or an
-    existing cluster at ``scheduler``; rows go to disk in parts of at most ``batch`` rows, at
-    least every ``flush_s`` seconds [s]; ``retry_errors`` reruns tasks recorded as failed;
-    a scheduler that does not answer within ``connect_timeout_s`` [s] is an error."""
-
-    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
-    scheduler: str | None = None
-    batch: int = 50
-    flush_s: float = 5.0
-    retry_errors: bool = False
-    connect_timeout_s: float = 5.0
-
-
-@dataclass(frozen=True)
-class WindowTask:
+class WindowTask(VariantRunTask):
     """One outage window of one size with one controller. ``config`` is the scenario the
     task runs, or None when it could not be built (``invalid`` says why)."""
 
@@ -181,17 +123,6 @@ class ResilienceResult:
     rows: pd.DataFrame
     computed: int
     skipped: int
-
-
-def dask_setup(worker: object) -> None:
-    """Dask preload hook, run in each local worker process as it starts: the worker dies
-    with the study even while a task holds the GIL (measured: Dask's own pipe-watching
-    thread leaves such a worker running after ``kill -9`` of the study), and ignores SIGINT:
-    a Ctrl-C reaches the whole process group, and a worker that took it would print a
-    traceback; the study closes the cluster, which ends the workers."""
-    die_with_parent()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def study_base(cfg: ScenarioConfig) -> ScenarioConfig:
@@ -270,240 +201,16 @@ def make_tasks(spec: ResilienceSpec, base: ScenarioConfig, weather: pd.DataFrame
 
 
 def run_window(task: WindowTask, weather: pd.DataFrame) -> dict[str, Any]:
-    """Run one task and return its row: the task's keys, status ``ok`` and the run's flat
-    metrics (``run_scenario``), or status ``error`` with the exception; never raises.
-    Warnings are kept in the row (``weather_padded``: the window ran past the data's end),
-    except deprecations, which say nothing about the run."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    row: dict[str, Any] = {**task.meta(), "status": "ok", "error_type": None, "error": None,
-                           "error_where": None, "warnings": None, "weather_padded": False}
-    try:
+    """Run one task and return its row (``engine.task_row``): the task's keys, status ``ok``
+    and the run's flat metrics (``run_scenario``), or status ``error`` with the exception;
+    never raises."""
+
+    def compute() -> dict[str, Any]:
         if task.config is None:
             raise ConfigError(task.invalid)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = run_scenario(resolve(task.config, task.controller), weather)
-        kept = [w for w in caught if issubclass(w.category, UserWarning)]
-        row["weather_padded"] = any(issubclass(w.category, WeatherPadding) for w in kept)
-        row["warnings"] = "; ".join(dict.fromkeys(str(w.message) for w in kept)) or None
-        row.update(result.metrics)
-    except Exception as err:
-        row.update(_error_fields(err))
-    # wall time [s] and this process's CPU time [s]: on a shared machine the second says
-    # what a task costs, the first what it took
-    row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
-               finished_at=datetime.now(UTC).isoformat(),
-               worker=f"{socket.gethostname()}:{os.getpid()}")
-    return row
+        return run_scenario(resolve(task.config, task.controller), weather).metrics
 
-
-def _error_fields(err: BaseException) -> dict[str, Any]:
-    frames = traceback.extract_tb(err.__traceback__)
-    where = f"{frames[-1].filename}:{frames[-1].lineno} in {frames[-1].name}" if frames else None
-    return {"status": "error", "error_type": type(err).__name__,
-            "error": f"{type(err).__name__}: {err}",
-            "error_where": where}
-
-
-def _done_keys(rows: pd.DataFrame, retry_errors: bool) -> set[str]:
-    if rows.empty:
-        return set()
-    failed = rows["status"] != "ok"
-    retry = failed & (rows["error_type"].isin(INFRASTRUCTURE_ERRORS) | retry_errors)
-    return set(rows.loc[~retry, "key"])
-
-
-def connect(address: str, timeout_s: float = 5.0) -> Client:
-    """A client of the existing scheduler at ``address``, or a :class:`SchedulerError`
-    naming it: not an address, or nothing answers there within ``timeout_s`` [s]."""
-    from distributed import Client
-    from distributed.comm.addressing import get_address_host_port, parse_address
-
-    try:
-        # checked here: a client given a malformed address hangs on at exit (Client.__del__)
-        if parse_address(address)[0] in ("tcp", "tls", "ws", "wss"):
-            get_address_host_port(address)
-        return Client(address, timeout=timeout_s, set_as_default=False)
-    except ValueError as err:
-        raise SchedulerError(f"--scheduler {address!r} is not a Dask scheduler address "
-                             f"({err}); write it as tcp://HOST:PORT") from None
-    except (OSError, TimeoutError) as err:
-        reason = "" if "Timed out" in str(err) else f" ({one_line(str(err))})"
-        raise SchedulerError(f"--scheduler {address}: no Dask scheduler answers there within "
-                             f"{timeout_s:g} s{reason}; start one (dask scheduler) or check "
-                             "the address") from None
-
-
-def _new_cluster(engine: Engine) -> Any:
-    import dask
-    from distributed import LocalCluster
-
-    # spawn: a worker inherits no pipe end of its siblings, so each one's "parent alive"
-    # pipe closes when this process dies (fork would keep them open in the siblings)
-    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
-        return LocalCluster(
-            n_workers=engine.workers, threads_per_worker=1, processes=True,
-            # CRITICAL: a worker whose scheduler closes first as the study ends on a
-            # Ctrl-C logs its failed heartbeat as an ERROR with a traceback (seen on a
-            # loaded machine); a task's own failure comes back through its future and is
-            # stored as an error row, so nothing the user needs is silenced
-            dashboard_address=None, silence_logs=logging.CRITICAL, preload=[__name__],
-            # the scheduler's HTTP endpoint on a free local port: 8787 may be taken
-            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-        )
-
-
-def _spawned_children() -> set[int]:
-    """The processes this one has started with multiprocessing's spawn, once they run it."""
-    import psutil
-
-    pids = set()
-    for child in psutil.Process().children():
-        try:
-            if "--multiprocessing-fork" in child.cmdline():
-                pids.add(child.pid)
-        except psutil.Error:
-            pass
-    return pids
-
-
-_WITNESS = """
-import os, signal
-parent = os.getppid()
-signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-os.write(1, b"r")
-while os.getppid() == parent:
-    if signal.sigtimedwait({signal.SIGINT}, 0.1):
-        os.write(1, b"i")
-        break
-"""
-"""The witness: SIGINT blocked and waited for, never handled, so it cannot die of one; it
-ends within 0.1 s of its parent (killed or not)."""
-
-
-@contextmanager
-def _sigint_witness() -> Iterator[Callable[[], bool]]:
-    """A child process in this process group, armed before this returns, that records a
-    SIGINT sent to the group (a Ctrl-C) while this process ignores it; yields "did one
-    come?". Why a process: this one's threads (numpy's, pyarrow's, rich's) would take an
-    ignored SIGINT even were it blocked here, and an ignored signal is discarded."""
-    proc = subprocess.Popen([sys.executable, "-S", "-I", "-c", _WITNESS],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL)
-    assert proc.stdout is not None
-    try:
-        armed = proc.stdout.read(1) == b"r"  # else it died: as without a witness
-
-        def witnessed() -> bool:
-            return armed and bool(select.select([proc.stdout], [], [], 0)[0]) and (
-                proc.stdout.read(1) == b"i")
-
-        yield witnessed
-    finally:
-        proc.kill()
-        proc.wait()
-        proc.stdout.close()
-
-
-@contextmanager
-def _local_cluster(engine: Engine) -> Iterator[Any]:
-    """The study's own cluster, started so that a Ctrl-C, which reaches the whole process
-    group, does not end a worker with a traceback: the workers are started with SIGINT
-    ignored (a disposition they keep through exec, so Python installs no handler; the
-    preload ignores it in one the nanny restarts) and end when the cluster closes. So this
-    process ignores SIGINT too until its workers run (about a second), and a witness
-    process in its process group (:func:`_sigint_witness`) sees a Ctrl-C of that second for
-    it; that one, a SIGTERM, or a SIGINT after that second, while the cluster completes its
-    start, is held back and delivered once it has (an interrupt in the middle of the start
-    would leave the cluster half made). Only a SIGINT sent to this process alone in that
-    second is lost."""
-    if threading.current_thread() is not threading.main_thread():
-        with _new_cluster(engine) as cluster:
-            yield cluster
-        return
-    held: list[int] = []
-    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    before = {s: h for s, h in before.items() if h is not None}  # None: not set from Python
-    started: dict[str, Any] = {}
-
-    def start() -> None:
-        try:
-            started["cluster"] = _new_cluster(engine)
-        except BaseException as err:
-            started["error"] = err
-
-    def hold(signum: int, _frame: object) -> None:
-        held.append(signum)
-
-    def restore() -> None:
-        for s, handler in before.items():
-            signal.signal(s, handler)
-        for signum in dict.fromkeys(held):  # now to the handler before
-            signal.raise_signal(signum)
-
-    known = _spawned_children()
-    starter = threading.Thread(target=start, name="start the study's cluster", daemon=True)
-    signal.signal(signal.SIGTERM, hold)
-    with _sigint_witness() as witnessed:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        starter.start()
-        deadline = time.monotonic() + 60.0
-        while (starter.is_alive() and time.monotonic() < deadline
-               and len(_spawned_children() - known) < engine.workers):
-            time.sleep(0.01)
-        signal.signal(signal.SIGINT, hold)
-        if witnessed():  # a Ctrl-C to the group while this process ignored it
-            hold(signal.SIGINT, None)
-    starter.join()
-    if "error" in started:
-        restore()
-        raise started["error"]
-    with started["cluster"] as cluster:
-        restore()
-        yield cluster
-
-
-@contextmanager
-def _client(engine: Engine) -> Iterator[Client]:
-    from distributed import Client
-
-    if engine.scheduler:
-        # closing a client of someone else's cluster leaves the cluster as it was
-        with connect(engine.scheduler, engine.connect_timeout_s) as client:
-            yield client
-        return
-    with _local_cluster(engine) as cluster, Client(cluster) as client:
-        yield client
-
-
-def _run_cluster(tasks: Sequence[WindowTask], weather: pd.DataFrame, client: Client,
-                 store: WindowStore, tick: Callable[[], None]) -> None:
-    from distributed import as_completed
-
-    by_key = {f"resilience-{t.key}": t for t in tasks}
-    # one copy per worker instead of one per task: the year is 7.5 MB at 10 min
-    shared = client.scatter(weather, broadcast=True, hash=False)
-    # the MPC's windows first: long tasks early keep both workers busy to the end
-    futures = [client.submit(run_window, t, shared, key=k,
-                             priority=0 if VARIANTS[t.controller].kind == "baseline" else 1)
-               for k, t in by_key.items()]
-    pending = as_completed(futures, with_results=True, raise_errors=False)
-    del futures  # results are dropped by the cluster as soon as they are taken
-    while not pending.is_empty():
-        raise_if_pending()
-        if not pending.has_ready():
-            time.sleep(0.05)
-            store.flush_if_due()
-            continue
-        for future, result in pending.next_batch(block=False):
-            if isinstance(result, dict):
-                store.add(result)
-            else:  # the cluster lost the task: a worker died, it was cancelled
-                err = result[1] if future.status == "error" else RuntimeError(
-                    f"task {future.status}")
-                store.add({**by_key[future.key].meta(), **_error_fields(err)})
-            tick()
-        store.flush_if_due()
+    return task_row(task.meta(), compute)
 
 
 def run_resilience(
@@ -523,52 +230,20 @@ def run_resilience(
     ``notes`` is told of damaged parts set aside (``WindowStore``). Raises OutputError for
     an ``out`` that cannot be a folder, :class:`SchedulerError` for a scheduler that cannot
     be used (before anything is read), :class:`StudyInterrupted` on a KeyboardInterrupt."""
-    engine = engine or Engine()
     t0 = time.perf_counter()
-    keys: set[str] | None = None
-    try:
-        with ExitStack() as stack:
-            # an existing scheduler first: a wrong address is said before anything is done
-            client = stack.enter_context(_client(engine)) if engine.scheduler else None
-            prepare_output_dir(out)
-            with WindowStore(out / "windows.parquet", engine.batch, engine.flush_s,
-                             notes) as store:
-                base = study_base(spec.base)
-                weather = load_weather(base) if weather is None else weather
-                tasks = make_tasks(spec, base, weather, weather_sha256(weather))
-                keys = {t.key for t in tasks}
-                done = _done_keys(store.read(), engine.retry_errors)
-                todo = [t for t in tasks if t.key not in done]
-                finished = len(tasks) - len(todo)
+    runner = TaskRunner(out, "windows.parquet", run_window, engine, label="resilience",
+                        column_types=_COLUMN_TYPES, notes=notes)
+    base = study_base(spec.base)
 
-                def tick() -> None:
-                    nonlocal finished
-                    finished += 1
-                    if progress is not None:
-                        progress(finished, len(tasks))
+    def plan() -> Plan:
+        year = load_weather(base) if weather is None else weather
+        return Plan(make_tasks(spec, base, year, weather_sha256(year)), year)
 
-                if progress is not None:
-                    progress(finished, len(tasks))
-                runnable = [t for t in todo if t.config is not None]
-                for t in todo:
-                    if t.config is None:  # no process needed to know it fails
-                        store.add(run_window(t, weather))
-                        tick()
-                if runnable and engine.workers == 0 and not engine.scheduler:
-                    for t in runnable:
-                        raise_if_pending()
-                        store.add(run_window(t, weather))
-                        tick()
-                        store.flush_if_due()
-                elif runnable:
-                    if client is None:
-                        client = stack.enter_context(_client(engine))
-                    _run_cluster(runnable, weather, client, store, tick)
-                store.flush()
-                rows = store.read()
-        rows = rows[rows["key"].isin(keys)].reset_index(drop=True)
-        summary = _summary(spec, base, rows, len(tasks), len(todo), time.perf_counter() - t0,
-                           weather)
+    with runner.interruptible():
+        done = runner.run(plan, progress)
+        rows, tasks = done.rows, done.plan.tasks
+        summary = _summary(spec, base, rows, len(tasks), done.computed,
+                           time.perf_counter() - t0, done.plan.shared)
         if target is not None:
             summary["cheapest"] = cheapest_answer(summary["sizes"], target,
                                                   target_controller, spec.controllers)
@@ -578,14 +253,7 @@ def run_resilience(
         by_cost = sorted(spec.sizes, key=lambda s: (s.cost_usd, s.name))
         resilience_figures(out, summary["sizes"], summary["by_month"],
                            [s.name for s in by_cost], list(spec.controllers))
-    except StudyInterrupted:
-        raise
-    except KeyboardInterrupt:
-        # the store has written what it held and the cluster is closed: say what is on disk
-        stored = None if keys is None else len(
-            _done_keys(read_windows(out / "windows.parquet"), engine.retry_errors) & keys)
-        raise StudyInterrupted(stored, None if keys is None else len(keys)) from None
-    return ResilienceResult(summary, rows, len(todo), len(tasks) - len(todo))
+    return ResilienceResult(summary, rows, done.computed, done.skipped)
 
 
 def _summary(spec: ResilienceSpec, base: ScenarioConfig, rows: pd.DataFrame, n_tasks: int,

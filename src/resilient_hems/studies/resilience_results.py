@@ -3,6 +3,7 @@ Parquet dataset ``windows.parquet``, one row per task, :class:`WindowStore`), wh
 per size and controller (the table of ``summary.json``) and by start month (the heat map),
 and the cheapest size meeting a target.
 
+The store is ``studies.store``'s, its columns typed for window rows (:class:`WindowStore`).
 A window counts as *served* when the fridge got power every time it needed it
 (``fridge_not_served_h_per_day == 0``), as served *within tolerance* when it went without for
 at most ``tolerance_h`` hours per day, and as *food safe* by the run's USDA and CDC verdicts
@@ -16,13 +17,9 @@ table (:data:`TARGET_METRICS`), one of ``>= > <= <``, and a share in [0, 1].
 from __future__ import annotations
 
 import difflib
-import fcntl
 import math
 import operator
-import os
 import re
-import time
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,161 +28,41 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from resilient_hems.results import OutputError, writing
-
-WALL_CLOCK_COLUMNS: tuple[str, ...] = (
-    "wall_s", "cpu_s", "finished_at", "worker", "solve_time_s_median", "solve_time_s_p95",
-    "solve_time_s_p99", "solve_time_s_max", "solve_time_s_mean",
-)
-"""Columns of a row that depend on when and where it ran, not on its inputs."""
+from resilient_hems.studies.store import DAMAGED_SUFFIX as DAMAGED_SUFFIX
+from resilient_hems.studies.store import ROW_TYPES, TaskStore, arrow_table, read_rows
+from resilient_hems.studies.store import WALL_CLOCK_COLUMNS as WALL_CLOCK_COLUMNS
+from resilient_hems.studies.store import StudyLocked as StudyLocked
+from resilient_hems.studies.store import one_line as one_line
 
 _COLUMN_TYPES: dict[str, pa.DataType] = {
     "key": pa.string(), "size": pa.string(), "panels": pa.int64(), "strings": pa.int64(),
     "cost_usd": pa.float64(), "controller": pa.string(), "start": pa.string(),
-    "end": pa.string(), "month": pa.int64(), "days": pa.float64(), "status": pa.string(),
-    "error_type": pa.string(), "error": pa.string(), "error_where": pa.string(),
-    "warnings": pa.string(), "weather_padded": pa.bool_(), "package_version": pa.string(),
-    "wall_s": pa.float64(), "cpu_s": pa.float64(), "finished_at": pa.string(),
-    "worker": pa.string(),
+    "end": pa.string(), "month": pa.int64(), "days": pa.float64(),
+    **{c: t for c, t in ROW_TYPES.items() if c != "key"},
 }
-"""The row's own columns, typed so that every part agrees on them (a part whose rows all
-passed would otherwise store the empty ``error`` column as type null); the run's metrics
-follow them with the types of their values."""
+"""A window row's own columns, typed so that every part agrees on them (``store``): the
+study's labels, then the columns of every study's row; the run's metrics follow them with
+the types of their values."""
 
 
-class StudyLocked(RuntimeError):
-    """Another study holds the results folder."""
-
-
-DAMAGED_SUFFIX = ".damaged"
-"""Appended to the name of a part that cannot be read: set aside, out of the dataset."""
-
-
-class WindowStore:
-    """The dataset ``folder`` (``windows.parquet``): part files ``part-NNNNNN-*.parquet``,
-    each complete on disk, and an exclusive lock beside it for the study writing it (so two
-    studies never interleave parts into one folder; the kernel drops it when the study
-    dies).
-
-    Opening the store reads every part through: one that does not read back (truncated,
-    empty or overwritten, as a crash of the machine or a full disk can leave it) is renamed
-    ``part-...parquet.damaged``, ``notes`` is told in one line, and its tasks count as not
-    done, so the study computes them again."""
+class WindowStore(TaskStore):
+    """The dataset ``windows.parquet`` of a year study: a :class:`TaskStore` with the window
+    rows' columns typed (``_COLUMN_TYPES``)."""
 
     def __init__(self, folder: Path, batch: int = 50, flush_s: float = 5.0,
                  notes: Callable[[str], None] | None = None):
-        self.folder, self.batch, self.flush_s = Path(folder), max(1, batch), flush_s
-        self._notes = notes or (lambda _text: None)
-        self._rows: list[dict[str, Any]] = []
-        self._since = time.monotonic()
-        self._lock_fd: int | None = None
-        self._seq = 0
-
-    def __enter__(self) -> WindowStore:
-        if self.folder.exists() and not self.folder.is_dir():
-            raise OutputError(f"{self.folder}: is a file, not the study's results folder; "
-                              "move it away or choose another --out")
-        self.folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.folder.with_name(f".{self.folder.name}.lock"),
-                     os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise StudyLocked(f"another study is writing {self.folder}; wait for it to end "
-                               "or use another --out") from None
-        self._lock_fd = fd
-        for tmp in self.folder.glob(".part-*.tmp"):  # a write cut short by a kill
-            tmp.unlink(missing_ok=True)
-        for part in self._parts():
-            self._set_aside_if_damaged(part)
-        parts = self._parts()
-        self._seq = 1 + max((int(p.name.split("-")[1]) for p in parts), default=-1)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        try:
-            self.flush()
-        finally:
-            if self._lock_fd is not None:
-                os.close(self._lock_fd)
-                self._lock_fd = None
-
-    def _parts(self) -> list[Path]:
-        return sorted(self.folder.glob("part-*.parquet"))
-
-    def _set_aside_if_damaged(self, part: Path) -> None:
-        try:
-            schema = pq.read_table(part).schema
-            why = "" if {"key", "status"} <= set(schema.names) else "no key or status column"
-        except (pa.ArrowException, OSError) as err:
-            text = str(err).split(f"'{part}': ", 1)[-1]  # the note names the part already
-            why = f"{type(err).__name__}: {text}" if part.stat().st_size else "an empty file"
-        if not why:
-            return
-        aside = part.with_name(part.name + DAMAGED_SUFFIX)
-        os.replace(part, aside)
-        self._notes(f"{part} does not read back ({one_line(why)}); set aside as "
-                    f"{aside.name}, its tasks are computed again")
-
-    def read(self) -> pd.DataFrame:
-        """Every row on disk, the last one of each key (a retried task supersedes its
-        failure), in the order the parts were written."""
-        return read_windows(self.folder)
-
-    def add(self, row: dict[str, Any]) -> None:
-        self._rows.append(row)
-        if len(self._rows) >= self.batch:
-            self.flush()
-
-    def flush_if_due(self) -> None:
-        if self._rows and time.monotonic() - self._since >= self.flush_s:
-            self.flush()
-
-    def flush(self) -> None:
-        self._since = time.monotonic()
-        if not self._rows:
-            return
-        name = f"part-{self._seq:06d}-{uuid.uuid4().hex[:8]}.parquet"
-        tmp = self.folder / f".{name}.tmp"
-        try:
-            with writing(self.folder / name):  # a full disk names the part, in one line
-                pq.write_table(_arrow_table(self._rows), tmp)
-                with open(tmp, "rb") as fh:  # durable before it takes its final name
-                    os.fsync(fh.fileno())
-                os.replace(tmp, self.folder / name)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        self._seq += 1
-        self._rows = []
-
-
-def one_line(text: str, limit: int = 120) -> str:
-    """``text`` on one line, at most ``limit`` characters."""
-    line = " ".join(text.split())
-    return line if len(line) <= limit else line[:limit - 3] + "..."
+        super().__init__(folder, batch, flush_s, notes, column_types=_COLUMN_TYPES)
 
 
 def _arrow_table(rows: list[dict[str, Any]]) -> pa.Table:
-    columns = list(dict.fromkeys(k for r in rows for k in r))
-    return pa.table({c: pa.array([r.get(c) for r in rows], type=_COLUMN_TYPES.get(c))
-                     for c in columns})
+    return arrow_table(rows, _COLUMN_TYPES)
 
 
 def read_windows(folder: Path) -> pd.DataFrame:
-    """The rows of a ``windows.parquet`` dataset (see :class:`WindowStore.read`). Parts may
-    differ in columns (a part of failed tasks has no metrics) and in the type of a column
-    that was empty in one of them; they are unified (missing values are null)."""
-    parts = sorted(Path(folder).glob("part-*.parquet"))
-    if not parts:
-        return pd.DataFrame({c: pd.Series(dtype=object) for c in _COLUMN_TYPES})
-    table = pa.concat_tables([pq.read_table(p) for p in parts], promote_options="permissive")
-    rows = table.to_pandas()
-    return rows.drop_duplicates("key", keep="last").reset_index(drop=True)
-
+    """The rows of a ``windows.parquet`` dataset (``store.read_rows``; empty: the window
+    rows' columns)."""
+    return read_rows(folder, _COLUMN_TYPES)
 
 
 TARGET_METRICS: dict[str, str] = {

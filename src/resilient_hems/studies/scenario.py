@@ -2,9 +2,19 @@
 
 :func:`run_scenario` is a pure function of picklable inputs (a scenario as one variant
 runs it, from ``control.factory.resolve``, and optionally a weather frame) with no
-module-level state: it builds the exogenous series, the controller and the simulated house
-itself, so it can run in any worker process (``hems simulate``, ``hems reproduce`` and the
-sweeps all call it).
+module-level state, so it can run in any worker process (``hems simulate``, ``hems
+reproduce``, ``hems sizing``, ``hems resilience`` and ``hems study`` all call it; the bench
+builds the same parts with its own solver). The assembly is one path: the configuration is
+resolved once (defaults, then the user's TOML, the command line's options (``[faults]``,
+``[weather]``: sections no variant sets, so their order with the variant's is immaterial),
+a system size, then the variant's ``[controller]`` overrides, each named in one line where
+it replaces a value the TOML set: ``control.factory.overridden_settings``), and from the
+resolved scenario come the exogenous series (``build_exogenous``), the supervised
+controller (``make_controller``) and, in ``sim.loop.run_closed_loop``, the simulated house,
+the forecaster (``[forecast]``), the estimator (``[estimator]``), the fault wrappers
+(``[faults]``) and the sink. The resolved scenario is what a study writes as a run's
+provenance (``hems reproduce``: ``metrics_<variant>.json``'s ``config_toml``; the year and
+``hems study`` tasks: their key, a hash of its TOML).
 """
 
 from __future__ import annotations
