@@ -87,8 +87,11 @@ clear sky of the step itself several times over."""
 
 def clearsky_model_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
     """PV per step under pvlib's Ineichen clear sky at the site, with the weather's air
-    temperature and wind for the module temperature [Wh]: what a house without internet
-    can compute from the sun's geometry (the clear-sky forecaster's base)."""
+    temperature and wind for the module temperature [Wh]: the clear-sky forecaster's base,
+    what a house without internet computes from the sun's geometry, but for the module
+    temperature, which here uses the true air temperature and wind of the step (a house
+    would use its own thermometer's; the module's temperature coefficient makes that about
+    0.4 % of the PV per degC of difference)."""
     site, step = cfg.site, cfg.simulation.step_s
     location = pvlib.location.Location(site.latitude_deg, site.longitude_deg,
                                        altitude=site.altitude_m)

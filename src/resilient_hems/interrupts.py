@@ -5,7 +5,8 @@ a finaliser (``__del__``, a weakref callback: dask's futures have them), Python 
 "Exception ignored in ..." with a traceback and the interrupt is gone. So the handler also
 leaves the interrupt pending: a loop that waits (a study waiting for its tasks) calls
 :func:`raise_if_pending` and ends as if the handler's exception had reached it, and the
-swallowed one is not printed."""
+swallowed one is not printed; one swallowed after the last such loop is still seen when the
+work ends (:func:`interrupt_pending`), so it is never lost."""
 
 from __future__ import annotations
 
@@ -18,6 +19,12 @@ from typing import Any
 
 _pending: list[int] = []
 """The signal that came inside :func:`interrupts` (at most one), until it ends."""
+
+
+def interrupt_pending() -> bool:
+    """Whether a signal came inside :func:`interrupts` (and was not seen to end the work:
+    one a finaliser swallowed)."""
+    return bool(_pending)
 
 
 def raise_if_pending() -> None:

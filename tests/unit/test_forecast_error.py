@@ -90,7 +90,8 @@ def test_a_key_follows_the_forecaster_and_its_seed(weathers):
     assert len(set(keys)) == 4  # every configuration and seed its own key
     assert [t.key for t in fe.make_tasks(spec, w, digests)] == keys  # the same again
     t = fe.make_tasks(spec, w, digests)[1]
-    assert t.key == task_key(to_toml(t.config), "baseline", digests["irma"])
+    assert t.key == task_key(f"# window: irma\n{to_toml(t.config)}", "baseline",
+                             digests["irma"])
     other = fe.make_tasks(spec, w, {**digests, "irma": "another weather"})
     assert not {x.key for x in other} & set(keys)
 
@@ -206,27 +207,32 @@ def test_a_second_run_computes_nothing_and_gives_the_same_rows(tiny):
     assert again.summary["summary"] == first.summary["summary"]
 
 
-def test_an_unknown_food_verdict_is_never_safe():
+def test_an_unknown_or_provisional_food_verdict_is_never_safe():
     base = {"window": "irma", "window_start": "s", "forecaster": "noisy", "error_pct": 30.0,
             "controller": "baseline", "status": "ok", "fridge_violation_h_per_day": 1.0,
             "fridge_not_served_h_per_day": 0.0, "secondary_not_served_pct": 5.0,
-            fe.MEASURED: 25.0, "food_safe_cdc": True}
+            fe.MEASURED: 25.0, "food_safe_cdc": True, "food_usda_open_at_end": False,
+            "food_cdc_open_at_end": False}
     rows = pd.DataFrame([{**base, "key": "a", "seed": 0, "food_safe_usda": True},
                          {**base, "key": "b", "seed": 1, "food_safe_usda": None},
                          {**base, "key": "c", "seed": 2, "food_safe_usda": False},
+                         # safe so far: still warm when the run ended
+                         {**base, "key": "e", "seed": 4, "food_safe_usda": True,
+                          "food_usda_open_at_end": True},
                          {"key": "d", "seed": 3, **{k: base[k] for k in (
                              "window", "window_start", "forecaster", "error_pct",
                              "controller")}, "status": "error"}])
-    spec = fe.ForecastErrorSpec(forecasters=tuple(fe.noisy(30, s) for s in range(4)),
+    spec = fe.ForecastErrorSpec(forecasters=tuple(fe.noisy(30, s) for s in range(5)),
                                 controllers=("baseline",), year_every_days=None)
     (entry,) = fe.summary_table(rows, spec)
-    assert (entry["runs"], entry["ok"], entry["errors"], entry["seeds"]) == (4, 3, 1, 4)
-    assert entry["food_safe_usda_mean"] == pytest.approx(0.5)  # 1 of the 2 known
+    assert (entry["runs"], entry["ok"], entry["errors"], entry["seeds"]) == (5, 4, 1, 5)
+    # safe for good: 1 of the 5 runs (unknown, failed and "safe so far" are not safe)
+    assert entry["food_safe_usda_mean"] == pytest.approx(0.2)
     assert entry["food_safe_usda_unknown"] == 2  # the missing verdict and the failed run
     assert entry["food_safe_cdc_unknown"] == 1
     (curve,) = fe.curves(rows, spec)
-    assert curve["metrics"]["food_safe_usda"] == {"mean": 0.5, "lo": 0.0, "hi": 1.0}
-    assert curve["x"] == 30.0 and curve["seeds"] == 3
+    assert curve["metrics"]["food_safe_usda"] == {"mean": 0.2, "lo": 0.0, "hi": 1.0}
+    assert curve["x"] == 30.0 and curve["seeds"] == 4
 
 
 # -- the command -----------------------------------------------------------------------------

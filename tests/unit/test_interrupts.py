@@ -53,3 +53,24 @@ def test_a_study_stops_at_a_swallowed_interrupt(tmp_path):
         _SignalledWhileFinalised(signal.SIGINT)
         res.run_resilience(spec, tmp_path, res.Engine(workers=0), weather=year)
     assert (stopped.value.stored, stopped.value.total) == (0, 3)
+
+
+def test_an_interrupt_swallowed_after_the_last_loop_still_ends_the_command_as_interrupted():
+    """The signal comes in a finaliser once the work is done (no loop left to raise it):
+    the command still ends with the one line and 130, not 0."""
+    import typer
+    from typer.testing import CliRunner
+
+    from resilient_hems.cli.resilience import interruptible
+
+    app = typer.Typer()
+
+    @app.command()
+    @interruptible
+    def work() -> None:
+        _SignalledWhileFinalised(signal.SIGINT)
+
+    result = CliRunner().invoke(app, [])
+    assert result.exit_code == 130, result.output
+    assert "interrupted: after the study had written its results" in " ".join(
+        result.output.split())

@@ -95,7 +95,7 @@ def test_a_drifting_meter_adds_its_error_until_the_battery_is_full_again():
 
 def test_the_anchor_is_a_reading_of_full_and_open_loop_between():
     est = MissingSensors(make_estimator(DAY), fridge_sensor=True, battery_sensor=False,
-                         full_wh=DAY.battery.capacity_wh)
+                         full_wh=DAY.battery.capacity_wh, start_wh=DAY.battery.capacity_wh)
     fc = Forecast(np.zeros(1), np.full(1, 28.0), np.zeros(1))
     t = pd.Timestamp("2017-09-11", tz="-05:00")
     first = est.estimate(Observation(0, t, 2.0, 123.0), fc)  # the gauge's 123 is not there
@@ -140,3 +140,16 @@ def test_the_sensing_study_tabulates_every_configuration_and_resumes(tmp_path):
     assert (again.computed, again.skipped) == (0, 6)
     cols = ["key", "fridge_violation_h_per_day", "est_t_fr_rmse_c"]
     pd.testing.assert_frame_equal(again.rows[cols], first.rows[cols])
+
+
+def test_a_gauge_less_battery_starts_from_its_stated_charge_not_from_full():
+    """A battery that starts at 1500 Wh without a gauge: the count starts there (a
+    statement, not a reading: OPEN_LOOP), never at full."""
+    cfg = DAY.updated(battery={"initial_energy_wh": 1500.0},
+                      estimator={"battery_sensor": False})
+    fc = Forecast(np.zeros(1), np.full(1, 28.0), np.zeros(1))
+    t = pd.Timestamp("2017-09-11", tz="-05:00")
+    first = make_estimator(cfg).estimate(Observation(0, t, 2.0, float("nan")), fc)
+    assert (first.e_bat_wh, first.e_bat_source) == (1500.0, StateSource.OPEN_LOOP)
+    ts = run_scenario(resolve(cfg, "mpc")).timeseries
+    np.testing.assert_allclose(ts["est_e_bat_wh"], ts["e_bat_wh"], rtol=0, atol=1e-6)

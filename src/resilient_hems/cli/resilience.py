@@ -47,7 +47,7 @@ from resilient_hems.cli.common import (
     user_errors,
 )
 from resilient_hems.config import load_config
-from resilient_hems.interrupts import interrupts
+from resilient_hems.interrupts import interrupt_pending, interrupts
 from resilient_hems.systems import PAPER_SIZES, System
 
 app = typer.Typer(add_completion=False)
@@ -211,6 +211,10 @@ def interruptible(command: Callable[..., None]) -> Callable[..., None]:
                 err_console.print(f"[bold yellow]interrupted:[/] {done}; rerun the same "
                                   "command to resume", highlight=False)
                 raise typer.Exit(128 + signum()) from None
+            if interrupt_pending():  # one a finaliser swallowed after the study's loops
+                err_console.print("[bold yellow]interrupted:[/] after the study had written "
+                                  "its results; they are complete", highlight=False)
+                raise typer.Exit(128 + signum())
 
     return run
 

@@ -1,9 +1,11 @@
 """The MPC's robust option: plan on a PV forecast lowered by the forecaster's own recent
 errors, lead by lead (``[controller] robust = "pv_quantile"``).
 
-The forecast guard keeps every PV forecast of the last horizon; when a step's PV has been
-measured (``Observation.pv_last_wh``) it scores each of those forecasts at the lead it was
-made with. Per lead index j it keeps exponentially forgotten sums of the squared error and
+The supervisor keeps every PV forecast of the last horizon as the forecaster gave it (holes
+filled, before the guard's own corrections from the measured PV and its clear-sky cut: the
+forecaster's errors, not the guard's); when a step's PV has been measured
+(``Observation.pv_last_wh``) it scores each of those forecasts at the lead it was made
+with. Per lead index j it keeps exponentially forgotten sums of the squared error and
 the squared truth (time constant ``robust_memory_days``), so its relative RMSE is
 ``r_j = sqrt(sum e^2 / sum truth^2)``, the same measure as ``[forecast] pv_error_pct``. The
 plan's PV at lead j is the forecast times ``max(0, 1 - robust_z * r_j)``: a one-sided
@@ -64,9 +66,12 @@ class PVErrorDerating:
                 self._sq_error[lead] += (pv[lead] - measured_pv_wh) ** 2
                 self._sq_truth[lead] += measured_pv_wh ** 2
 
-    def derate(self, pv_wh: np.ndarray) -> np.ndarray:
-        """``pv_wh`` (this step's forecast, kept for scoring) lowered lead by lead."""
+    def record(self, pv_wh: np.ndarray) -> None:
+        """Keep this step's forecast (as the forecaster gave it, holes filled) for scoring."""
         self._past.appendleft(np.asarray(pv_wh, dtype=float).copy())
+
+    def lower(self, pv_wh: np.ndarray) -> np.ndarray:
+        """``pv_wh`` (the forecast the plan uses) lowered lead by lead."""
         r = self.relative_rmse()[: len(pv_wh)]
         if not r.any():
             return pv_wh

@@ -6,7 +6,8 @@ controller command from garbage.
   unseen, or open loop (the house has no such sensor: the model alone, by design, for as
   long as it lasts). A controller plans from a model-propagated state for at most
   ``max_estimate_steps`` steps. After that, or when a variable rests on no reading at all
-  (the fridge's prior, an unseen battery), the house gets the safe default (source
+  though the house has its sensor (the fridge's prior, an unseen battery), the house gets
+  the safe default (source
   ``safe_default``) until both readings are valid again: secondary loads off, the battery
   charging from any PV surplus, and the compressor on an open-loop thermostat that keeps
   the *estimated* fridge in its band (:func:`safe_cooling`). Before any reading the fridge
@@ -125,13 +126,18 @@ class Supervisor:
 
     def decide(self, obs: Observation, forecast: Forecast, estimate: StateEstimate
                ) -> Decision:
-        fc, n_repaired = self._repair(forecast)
-        fc, n_pv = self._check_pv(obs, fc)
+        repaired, n_repaired = self._repair(forecast)
+        if self.robust is not None:  # the forecaster's own errors, before the PV check
+            self.robust.score(obs.pv_last_wh)
+            self.robust.record(repaired.pv_wh)
+        fc, n_pv = self._check_pv(obs, repaired)
         n_repaired += n_pv
         said = float(fc.pv_wh[0])  # what the forecast claims, before any margin
+        # the safe default keeps the forecast as it is: a margin is for planning, and the
+        # fallback's check of what can run the compressor needs the expected PV
+        safe_fc = fc
         if self.robust is not None:
-            self.robust.score(obs.pv_last_wh)
-            fc = replace(fc, pv_wh=self.robust.derate(fc.pv_wh))
+            fc = replace(fc, pv_wh=self.robust.lower(fc.pv_wh))
         estimated = not estimate.measured
         sources = (estimate.t_fr_source, estimate.e_bat_source)
         if not all(src in FRESH_SOURCES for src in sources):
@@ -139,7 +145,7 @@ class Supervisor:
             modelled = all(src in (*FRESH_SOURCES, StateSource.MODEL) for src in sources)
             if (self._holding_safe or self._estimated_steps > self.limits.max_estimate_steps
                     or not modelled):
-                return self._safe_default(fc, n_repaired, estimate, said)
+                return self._safe_default(safe_fc, n_repaired, estimate, said)
         else:
             self._estimated_steps, self._holding_safe = 0, False
         planned = replace(obs, t_fr_c=estimate.t_fr_c, e_bat_wh=estimate.e_bat_wh)

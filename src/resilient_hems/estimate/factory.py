@@ -17,4 +17,5 @@ def make_estimator(cfg: ScenarioConfig) -> Estimator:
                         else ModelEstimator(model, c))
     if c.fridge_sensor and c.battery_sensor:
         return inner
-    return MissingSensors(inner, c.fridge_sensor, c.battery_sensor, model.battery.e_hi_wh)
+    return MissingSensors(inner, c.fridge_sensor, c.battery_sensor, model.battery.e_hi_wh,
+                          cfg.battery.initial_energy_wh)

@@ -39,7 +39,8 @@ Choices of this filter:
   towards the band and reported too certain. With the filter initialised so, its first
   estimate is the ``none`` estimator's (the reading, with the sensor's noise floored).
 * The reported battery mean is clipped to ``[0, e_hi]`` (an energy the battery cannot hold;
-  a valid reading may be up to 5 % above capacity); the filter's own state is not clipped,
+  a valid reading may be up to 5 % above capacity; the ``none`` estimator reports its
+  propagated mean unclipped, so the two differ there); the filter's own state is not clipped,
   so it stays the linear Gaussian filter whose variance is its error's (a clipped state
   would be biased and the variance no longer its error's). The clip can only bring the
   mean closer to any energy the battery can hold; the standard deviation is left as is.

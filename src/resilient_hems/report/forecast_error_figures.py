@@ -6,7 +6,8 @@ On the x axis, the PV forecast error at 24 h lead [% of the RMS of the true PV]:
 nominal level for the noisy forecaster (a line, its band the min-max over seeds of the
 mean over the windows) and the perfect one (a star at 0), the measured error for
 persistence (square) and clear sky (triangle), which have no nominal level (one run per
-window: no band). Food verdicts are drawn as the share of runs judged safe [%].
+window: no band). Food verdicts are drawn as the share of all the runs judged safe for
+good [%] (a failed run, one without a verdict and one "safe so far" count as not safe).
 """
 
 from __future__ import annotations

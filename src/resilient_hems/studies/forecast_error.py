@@ -3,8 +3,9 @@ windows with the controllers planning from forecasts of known error, and what th
 the fridge, the secondary loads and the food (``hems study forecast-error``).
 
 The grid
-    forecaster configurations x controllers (``baseline``, ``mpc``) x windows; one task
-    each, one closed-loop run (``run_scenario``), one row.
+    forecaster configurations x controllers (by default ``baseline``, ``mpc`` and
+    ``mpc_robust``, the MPC's robust option) x windows; one task each, one closed-loop run
+    (``run_scenario``), one row.
 
     Forecaster configurations (``[forecast]`` of each task's scenario; the loop builds the
     forecaster from it, ``forecast.factory``):
@@ -45,12 +46,12 @@ The grid
     Each weather is read once, put on the simulation step, digested into the keys of its
     tasks, and the two are scattered together to every worker (the Irma file is 8 days,
     small); a task picks its own. ``--quick``: the Irma week's first day only (1 day),
-    ``perfect`` and ``noisy`` at 0 and 30 %, seed 0, both controllers: 6 tasks, for CI and
-    a first look.
+    ``perfect`` and ``noisy`` at 0 and 30 %, seed 0, each controller: 9 tasks with the
+    default three, for CI and a first look.
 
-Size: 24 forecaster configurations x 2 controllers x 15 windows = 720 runs of 7 days, about
-40 min on 2 idle cores (an estimate from about 10 s per MPC week and 2 s per baseline
-week on this machine; not a measured full run).
+Size: 24 forecaster configurations x 3 controllers x 15 windows = 1080 runs of 7 days,
+about 100 min on 2 cores (the first 17 of them measured so); ``--every-days 84`` (6
+windows, 432 runs) took 2106 s on 2 workers (REPRODUCTION.md).
 
 Each task is keyed by ``resilience.task_key`` (the full scenario TOML, so its
 ``[forecast]`` kind, error and seed; the controller; the package version; the digest of
@@ -99,9 +100,10 @@ None where a run has none) and the measured error.
 Summary (``forecast_error.json`` ``summary``), one entry per (window, forecaster,
 error_pct, controller): runs, ok, errors, seeds and windows, and for every metric and the
 measured error the mean, min and max over seeds and windows (runs that failed left out);
-for the food verdicts the mean (the share of runs judged safe, over the runs with a
-verdict), min and max, and ``*_unknown``, the runs without a verdict (a failed run or one
-whose verdict is missing is unknown, never safe: ``report.tables.food_verdict``).
+for the food verdicts the mean (the share of *all* the runs judged safe for good:
+:func:`safe_verdicts`; a failed run, a run without a verdict and one "safe so far", its
+spell still adding up at the end, count as not safe), min and max, and ``*_unknown``, the
+runs without a verdict (failed, or none recorded: ``report.tables.food_verdict``).
 ``curves`` holds what the figures draw: per seed the mean over the windows, then the mean,
 min and max over seeds (the spread over seeds), at x = the nominal error (noisy, perfect)
 or the measured one (persistence, clear sky).
@@ -377,7 +379,10 @@ def make_tasks(spec: ForecastErrorSpec, weathers: Mapping[str, pd.DataFrame],
                 cfg, invalid = None, str(err)
                 toml = repr((to_toml(base), forecaster, start.isoformat(), days))
             for controller in spec.controllers:
-                tasks.append(ForecastTask(task_key(toml, controller, digests[window]),
+                # the window's kind too: a --config naming the year's file and one of its
+                # windows would otherwise give an Irma and a year task one key
+                key = task_key(f"# window: {window}\n{toml}", controller, digests[window])
+                tasks.append(ForecastTask(key,
                                           forecaster, controller, window, start.isoformat(),
                                           end, days, cfg, invalid))
     return tasks
@@ -509,9 +514,25 @@ def spread_stats(x: pd.Series) -> dict[str, float | None]:
     return {"mean": float(x.mean()), "min": float(x.min()), "max": float(x.max())}
 
 
-def known_verdicts(x: pd.Series) -> pd.Series:
-    """The known verdicts of ``x`` as 0/1 (None, NaN: unknown, left out)."""
-    return x[x.notna()].astype(bool).astype(float)
+def safe_verdicts(rows: pd.DataFrame, col: str) -> pd.Series:
+    """Each run's food verdict ``col`` (``food_safe_usda``, ``food_safe_cdc``) as 1 where
+    it is safe for good and 0 otherwise, over every run of ``rows``: a failed run, a run
+    without the verdict (unknown) and a run whose spell was still adding up at its end
+    (``food_<rule>_open_at_end``: "safe so far", ``report.tables.food_verdict``) count as
+    not safe, so that a share of them never reads safer than the runs are."""
+    ok = rows["status"] == "ok"
+    verdict = rows[col] if col in rows else pd.Series(None, index=rows.index, dtype=object)
+    still_open = rows.get(f"food_{col.removeprefix('food_safe_')}_open_at_end")
+    safe = ok & verdict.notna() & verdict.fillna(False).astype(bool)
+    if still_open is not None:
+        safe &= ~still_open.fillna(True).astype(bool)
+    return safe.astype(float)
+
+
+def unknown_verdicts(rows: pd.DataFrame, col: str) -> int:
+    """Runs of ``rows`` without the verdict ``col`` (failed, or none recorded)."""
+    known = (rows["status"] == "ok") & (rows[col].notna() if col in rows else False)
+    return int(len(rows) - known.sum())
 
 
 def _groups(rows: pd.DataFrame, spec: ForecastErrorSpec
@@ -530,8 +551,8 @@ def _groups(rows: pd.DataFrame, spec: ForecastErrorSpec
 def summary_table(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str, Any]]:
     """One entry per (window, forecaster, error_pct, controller) of the rows (see the
     module's doc): counts; mean, min and max of :data:`METRICS` and the measured error
-    over the seeds and windows that ran; shares of the food verdicts known, and how many
-    runs have none."""
+    over the seeds and windows that ran; shares of the runs judged safe for good
+    (:func:`safe_verdicts`), and how many runs have no verdict."""
     table = []
     for window, kind, error_pct, controller, g in _groups(rows, spec):
         ok = g[g["status"] == "ok"]
@@ -545,9 +566,8 @@ def summary_table(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str,
             stats = spread_stats(ok[col]) if col in ok else spread_stats(pd.Series(dtype=float))
             entry.update({f"{col}_{k}": v for k, v in stats.items()})
         for col in FOOD:
-            known = known_verdicts(ok[col]) if col in ok else pd.Series(dtype=float)
-            entry.update({f"{col}_{k}": v for k, v in spread_stats(known).items()})
-            entry[f"{col}_unknown"] = len(g) - len(known)
+            entry.update({f"{col}_{k}": v for k, v in spread_stats(safe_verdicts(g, col)).items()})
+            entry[f"{col}_unknown"] = unknown_verdicts(g, col)
         table.append(entry)
     return table
 
@@ -565,7 +585,7 @@ def curves(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str, Any]]:
             continue
         seed = ok["seed"]
         metrics = {c: _seed_spread(ok[c].astype(float), seed) for c in METRICS}
-        metrics.update({c: _seed_spread(known_verdicts(ok[c]), seed) for c in FOOD})
+        metrics.update({c: _seed_spread(safe_verdicts(g, c), g["seed"]) for c in FOOD})
         measured = _seed_spread(ok[MEASURED].astype(float), seed)
         x = error_pct if not math.isnan(error_pct) else measured["mean"]
         out.append({"window": window, "forecaster": kind,

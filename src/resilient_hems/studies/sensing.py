@@ -67,9 +67,10 @@ from resilient_hems.studies.forecast_error import (
     FOOD,
     METRICS,
     jsonable,
-    known_verdicts,
     plain,
+    safe_verdicts,
     spread_stats,
+    unknown_verdicts,
 )
 from resilient_hems.studies.resilience import (
     PACKAGE_VERSION,
@@ -292,8 +293,9 @@ def run_sensing(spec: SensingSpec, out: Path, engine: Engine | None = None,
 
 def summary_table(rows: pd.DataFrame, spec: SensingSpec) -> list[dict[str, Any]]:
     """One entry per (configuration, controller): counts, the mean, min and max over the
-    seeds of :data:`METRICS` and :data:`ESTIMATION`, and the share of runs judged safe by
-    each food rule among those with a verdict (``*_unknown``: the runs without one)."""
+    seeds of :data:`METRICS` and :data:`ESTIMATION`, and the share of all its runs judged safe for
+    good by each food rule (``forecast_error.safe_verdicts``: unknown and "safe so far"
+    count as not safe; ``*_unknown``: the runs without a verdict)."""
     out = []
     for sensing in spec.sensings:
         for controller in spec.controllers:
@@ -306,9 +308,8 @@ def summary_table(rows: pd.DataFrame, spec: SensingSpec) -> list[dict[str, Any]]
                 stats = spread_stats(ok[col]) if col in ok else spread_stats(pd.Series())
                 entry.update({f"{col}_{k}": v for k, v in stats.items()})
             for col in FOOD:
-                known = known_verdicts(ok[col]) if col in ok else pd.Series(dtype=float)
-                entry[f"{col}_mean"] = spread_stats(known)["mean"]
-                entry[f"{col}_unknown"] = len(g) - len(known)
+                entry[f"{col}_mean"] = spread_stats(safe_verdicts(g, col))["mean"]
+                entry[f"{col}_unknown"] = unknown_verdicts(g, col)
             out.append(entry)
     return out
 
