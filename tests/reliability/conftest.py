@@ -1,5 +1,6 @@
 """Guards for tests of input that could hang or exhaust memory (a FIFO, /dev/zero): such a
-test fails, within seconds, instead of hanging CI or taking the machine's memory."""
+test fails, within seconds, instead of hanging CI or taking the machine's memory; and what
+the tests of killed studies share (processes left alive, a store's rows to compare)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,16 @@ import resource
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
+import pandas as pd
+import psutil
 import pytest
+
+from resilient_hems.studies.store import WALL_CLOCK_COLUMNS, read_rows
 
 
 @pytest.fixture
@@ -72,3 +78,42 @@ def gzip_bomb() -> Callable[[Path, int], Path]:
         return path
 
     return write
+
+
+def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
+    """Those of ``procs`` still running (a zombie has ended; its reaper is gone)."""
+    out = []
+    for p in procs:
+        try:
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+@pytest.fixture
+def still_alive() -> Callable[..., list[psutil.Process]]:
+    """``still_alive(procs, within_s=5)``: those of ``procs`` still running after waiting up
+    to ``within_s`` seconds for all of them to end."""
+
+    def wait(procs: list[psutil.Process], within_s: float = 5.0) -> list[psutil.Process]:
+        deadline = time.monotonic() + within_s
+        while _alive(procs) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return _alive(procs)
+
+    return wait
+
+
+@pytest.fixture
+def stored_rows() -> Callable[[Path], pd.DataFrame]:
+    """``stored_rows(store)``: a study store's rows without the columns that say when and
+    where a task ran, in key order, to compare two runs of the same tasks."""
+
+    def read(store: Path) -> pd.DataFrame:
+        rows = read_rows(store)
+        rows = rows.drop(columns=[c for c in WALL_CLOCK_COLUMNS if c in rows])
+        return rows.sort_values("key").reset_index(drop=True)
+
+    return read

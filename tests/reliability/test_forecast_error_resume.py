@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pandas as pd
 import psutil
@@ -19,7 +18,6 @@ import pyarrow.parquet as pq
 
 from resilient_hems.studies import forecast_error as fe
 from resilient_hems.studies.engine import Engine
-from resilient_hems.studies.store import WALL_CLOCK_COLUMNS, read_rows
 
 SPEC = ("fe.ForecastErrorSpec(forecasters=(fe.perfect(), fe.Forecaster('persistence'), "
         "fe.noisy(30.0, 0), fe.noisy(30.0, 1)), controllers=('baseline',), irma_days=1.0, "
@@ -44,24 +42,8 @@ if __name__ == "__main__":  # a spawned worker imports this file too
 TASKS = 8 * 4
 
 
-def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
-    out = []
-    for p in procs:
-        try:
-            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
-                out.append(p)
-        except psutil.NoSuchProcess:
-            pass
-    return out
-
-
-def _rows(folder: Path) -> pd.DataFrame:
-    rows = read_rows(folder / fe.STORE)
-    rows = rows.drop(columns=[c for c in WALL_CLOCK_COLUMNS if c in rows])
-    return rows.sort_values("key").reset_index(drop=True)
-
-
-def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path):
+def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path, still_alive,
+                                                                      stored_rows):
     driver = tmp_path / "driver.py"
     driver.write_text(DRIVER)
     resumed = tmp_path / "resumed"
@@ -78,10 +60,7 @@ def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path)
     assert len(family) >= 2  # the two workers (and multiprocessing's resource tracker)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    deadline = time.monotonic() + 5
-    while _alive(family) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not _alive(family)  # the workers died with the study
+    assert not still_alive(family)  # the workers died with the study
     written = sorted(parts.glob("part-*.parquet"))
     killed_rows = sum(pq.read_table(p).num_rows for p in written)
     assert written and 0 < killed_rows < TASKS  # killed midway
@@ -94,6 +73,7 @@ def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path)
     again = subprocess.run([sys.executable, str(driver), str(resumed)], check=True,
                            capture_output=True, text=True, timeout=180)
     assert f"{TASKS - killed_rows} run, {killed_rows} found done" in again.stdout
-    pd.testing.assert_frame_equal(_rows(resumed), _rows(tmp_path / "straight"))
+    pd.testing.assert_frame_equal(stored_rows(resumed / fe.STORE),
+                                  stored_rows(tmp_path / "straight" / fe.STORE))
     # each task once: what was on disk was skipped, what was not was run once
     assert sum(pq.read_table(p).num_rows for p in parts.glob("part-*.parquet")) == TASKS

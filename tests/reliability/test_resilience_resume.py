@@ -22,32 +22,12 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from resilient_hems.studies import resilience_results as results
-
 ARGS = ["--days", "1", "--every-days", "12", "--sizes", "A,F", "--controllers", "baseline",
         "--tolerance-h", "0.25", "--cheapest", "fridge_ok>=0.9", "--controller", "baseline",
         "--batch", "4", "--flush-s", "0.5"]
 """31 starts x 2 sizes of 1-day baseline outages: about 10 s of one core."""
 
 CMD = [sys.executable, "-m", "resilient_hems.cli", "resilience", *ARGS]
-
-
-def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
-    """Those of ``procs`` still running (a zombie has ended; its reaper is gone)."""
-    out = []
-    for p in procs:
-        try:
-            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
-                out.append(p)
-        except psutil.NoSuchProcess:
-            pass
-    return out
-
-
-def _rows(folder: Path) -> pd.DataFrame:
-    rows = results.read_windows(folder / "windows.parquet")
-    rows = rows.drop(columns=[c for c in results.WALL_CLOCK_COLUMNS if c in rows])
-    return rows.sort_values("key").reset_index(drop=True)
 
 
 def _summary(folder: Path) -> dict:
@@ -57,7 +37,8 @@ def _summary(folder: Path) -> dict:
     return summary
 
 
-def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path):
+def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path, still_alive,
+                                                                      stored_rows):
     straight = tmp_path / "straight"
     # the reference runs in this process: the same tasks, no cluster
     done = subprocess.run([*CMD, "--out", str(straight), "--workers", "0"], check=True,
@@ -78,10 +59,7 @@ def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     # the workers die with the study: none is left to compute or write after it
-    deadline = time.monotonic() + 5
-    while _alive(family) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not _alive(family)
+    assert not still_alive(family)
     # every part on disk is complete (written under a temporary name, then renamed)
     written = sorted(parts.glob("part-*.parquet"))
     killed_rows = sum(pq.read_table(p).num_rows for p in written)
@@ -89,7 +67,8 @@ def test_a_killed_study_leaves_no_worker_and_resumes_to_identical_rows(tmp_path)
 
     again = subprocess.run(args, check=True, capture_output=True, text=True)
     assert f"{killed_rows} found done" in again.stdout
-    pd.testing.assert_frame_equal(_rows(resumed), _rows(straight))
+    pd.testing.assert_frame_equal(stored_rows(resumed / "windows.parquet"),
+                                  stored_rows(straight / "windows.parquet"))
     # each task once: what was on disk was skipped, what was not was run once
     assert sum(pq.read_table(p).num_rows for p in parts.glob("part-*.parquet")) == 2 * 31
     assert _summary(resumed) == _summary(straight)
@@ -106,7 +85,8 @@ LINE = re.compile(r"interrupted: (\d+) of (\d+) tasks stored; rerun the same com
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_an_interrupt_to_the_group_is_one_line_and_the_study_resumes(tmp_path, signum):
+def test_an_interrupt_to_the_group_is_one_line_and_the_study_resumes(tmp_path, signum,
+                                                                     still_alive):
     out = tmp_path / "r"
     args = [*INTERRUPTED, "--out", str(out)]
     with open(tmp_path / "stderr", "w+") as err:
@@ -129,17 +109,14 @@ def test_an_interrupt_to_the_group_is_one_line_and_the_study_resumes(tmp_path, s
     assert len(lines) == 1, stderr
     stored, total = map(int, LINE.fullmatch(lines[0]).groups())
     assert 1 <= stored <= total == 7
-    deadline = time.monotonic() + 5
-    while _alive(family) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not _alive(family)
+    assert not still_alive(family)
 
     again = subprocess.run(args, capture_output=True, text=True, timeout=180, check=False)
     assert again.returncode == 0, again.stderr
     assert f"{total - stored} task(s) run, {stored} found done; {total} ok" in again.stdout
 
 
-def test_a_ctrl_c_while_the_workers_are_spawned_is_not_lost(tmp_path):
+def test_a_ctrl_c_while_the_workers_are_spawned_is_not_lost(tmp_path, still_alive):
     """The parent ignores SIGINT while its workers are spawned (they must inherit it
     ignored); a Ctrl-C to the group then was dropped and the study ran on to the end. A
     witness process in the group sees it now, and the study ends with the one line once
@@ -169,7 +146,4 @@ def test_a_ctrl_c_while_the_workers_are_spawned_is_not_lost(tmp_path):
     assert "Traceback" not in stderr
     lines = [line for line in stderr.splitlines() if line.startswith("interrupted:")]
     assert len(lines) == 1, stderr
-    deadline = time.monotonic() + 5
-    while _alive(family) and time.monotonic() < deadline:  # the witness too
-        time.sleep(0.05)
-    assert not _alive(family)
+    assert not still_alive(family)  # the witness too

@@ -10,6 +10,7 @@ import pytest
 
 from resilient_hems.interrupts import interrupts, raise_if_pending
 from resilient_hems.studies import resilience as res
+from resilient_hems.studies.engine import StudyInterrupted
 from resilient_hems.systems import PAPER_SIZES
 
 
@@ -49,7 +50,7 @@ def test_a_study_stops_at_a_swallowed_interrupt(tmp_path):
     year = res.load_weather(res.study_base(res.ScenarioConfig()))
     spec = res.ResilienceSpec(sizes=(PAPER_SIZES["A"],), controllers=("baseline",), days=1,
                               every_days=182)
-    with interrupts(), pytest.raises(res.StudyInterrupted) as stopped:
+    with interrupts(), pytest.raises(StudyInterrupted) as stopped:
         _SignalledWhileFinalised(signal.SIGINT)
         res.run_resilience(spec, tmp_path, res.Engine(workers=0), weather=year)
     assert (stopped.value.stored, stopped.value.total) == (0, 3)

@@ -21,6 +21,7 @@ from resilient_hems.cli.common import UserError
 from resilient_hems.cli.resilience import parse_range, parse_sizes
 from resilient_hems.studies import resilience as res
 from resilient_hems.studies import resilience_results as results
+from resilient_hems.studies.engine import StudyInterrupted, open_client
 from resilient_hems.studies.resilience_results import (
     Target,
     TargetError,
@@ -30,6 +31,7 @@ from resilient_hems.studies.resilience_results import (
     parse_target,
     size_table,
 )
+from resilient_hems.studies.store import WALL_CLOCK_COLUMNS, StudyLocked, TaskStore, arrow_table
 from resilient_hems.systems import PAPER_SIZES, System
 
 A, F = PAPER_SIZES["A"], PAPER_SIZES["F"]
@@ -244,13 +246,14 @@ def test_the_table_counts_shares_tolerance_and_the_worst_window():
 
 def test_parts_of_different_columns_read_back_as_one_table(tmp_path):
     folder = tmp_path / "windows.parquet"
-    with results.WindowStore(folder, batch=2, flush_s=3600) as store:
+    with TaskStore(folder, batch=2, flush_s=3600,
+                   column_types=results.WINDOW_COLUMN_TYPES) as store:
         store.add({"key": "a", "status": "error", "error": "boom", "error_type": "X"})
         store.add({"key": "b", "status": "ok", "fridge_ok": True, "since": None})
         store.add({"key": "c", "status": "ok", "fridge_ok": False, "since": "2017-01-01"})
         # the third row is written when the store closes
         assert len(list(folder.glob("part-*.parquet"))) == 1
-    with results.WindowStore(folder) as store:
+    with TaskStore(folder, column_types=results.WINDOW_COLUMN_TYPES) as store:
         store.add({"key": "a", "status": "ok", "fridge_ok": True, "since": None})
     parts = sorted(folder.glob("part-*.parquet"))
     assert [p.name[:11] for p in parts] == ["part-000000", "part-000001", "part-000002"]
@@ -264,10 +267,10 @@ def test_a_folder_has_one_writer_and_loses_no_half_written_part(tmp_path):
     folder = tmp_path / "windows.parquet"
     folder.mkdir()
     (folder / ".part-000007-deadbeef.parquet.tmp").write_bytes(b"half a file")
-    with results.WindowStore(folder) as store:
+    with TaskStore(folder, column_types=results.WINDOW_COLUMN_TYPES) as store:
         assert not list(folder.glob(".*.tmp"))
-        with pytest.raises(results.StudyLocked, match="another study is writing"), \
-                results.WindowStore(folder):
+        with pytest.raises(StudyLocked, match="another study is writing"), \
+                TaskStore(folder, column_types=results.WINDOW_COLUMN_TYPES):
             pass
         store.add({"key": "a", "status": "ok"})
     assert pq.read_table(next(folder.glob("part-*.parquet"))).num_rows == 1
@@ -277,7 +280,7 @@ def test_a_folder_has_one_writer_and_loses_no_half_written_part(tmp_path):
 # -- running tasks ---------------------------------------------------------------------------
 
 def _rows(result: res.ResilienceResult) -> pd.DataFrame:
-    rows = result.rows.drop(columns=[c for c in results.WALL_CLOCK_COLUMNS if c in result.rows])
+    rows = result.rows.drop(columns=[c for c in WALL_CLOCK_COLUMNS if c in result.rows])
     return rows.sort_values("key").reset_index(drop=True)
 
 
@@ -339,7 +342,7 @@ def test_a_study_whose_every_task_fails_still_has_a_summary(tmp_path, year):
 def cluster():
     """The study's own local cluster (two single-threaded worker processes), shared by the
     tests of this module through its scheduler address."""
-    with res._client(res.Engine(workers=2)) as client:
+    with open_client(res.Engine(workers=2)) as client:
         yield client.scheduler.address
 
 
@@ -374,8 +377,9 @@ def test_the_same_numbers_in_this_process_and_on_the_cluster(tmp_path, year, clu
 
 
 def test_an_arrow_table_keeps_the_types_of_its_columns():
-    table = results._arrow_table([{"key": "a", "status": "ok", "error": None, "x": 1.5},
-                              {"key": "b", "status": "ok", "error": None, "x": 2.0}])
+    table = arrow_table([{"key": "a", "status": "ok", "error": None, "x": 1.5},
+                         {"key": "b", "status": "ok", "error": None, "x": 2.0}],
+                        results.WINDOW_COLUMN_TYPES)
     assert table.schema.field("error").type == pa.string()
     assert table.schema.field("x").type == pa.float64()
 
@@ -421,7 +425,7 @@ def straight(tmp_path_factory):
 
 def _stored(folder) -> pd.DataFrame:
     rows = results.read_windows(folder / "windows.parquet")
-    rows = rows.drop(columns=[c for c in results.WALL_CLOCK_COLUMNS if c in rows])
+    rows = rows.drop(columns=[c for c in WALL_CLOCK_COLUMNS if c in rows])
     return rows.sort_values("key").reset_index(drop=True)
 
 
@@ -477,7 +481,7 @@ def test_an_interrupted_study_keeps_what_it_ran_and_says_so(tmp_path, year, monk
     monkeypatch.setattr(res, "run_scenario", interrupted_at_the_third)
     spec = res.ResilienceSpec(sizes=(A,), controllers=("baseline",), days=1, every_days=90)
     engine = res.Engine(workers=0, batch=50, flush_s=3600)
-    with pytest.raises(res.StudyInterrupted) as info:
+    with pytest.raises(StudyInterrupted) as info:
         res.run_resilience(spec, tmp_path, engine, weather=year)
     # the two rows held in memory were written, the interrupted task was not recorded
     assert (info.value.stored, info.value.total) == (2, 5)

@@ -194,6 +194,15 @@ def run_study(run: Callable[[Callable[[int, int], None]], Any], name: str = "run
             raise UserError(str(err)) from None
 
 
+def said_done(result: Any, out: Path, files: str, t0: float) -> None:
+    """The study's last line: tasks run and found done, ok and failed, what it wrote."""
+    study = result.summary["study"]
+    out_console.print(
+        f"{result.computed} task(s) run, {result.skipped} found done; {study['tasks_ok']} ok, "
+        f"{study['tasks_error']} failed; wrote {out}/ ({files}) in "
+        f"{time.perf_counter() - t0:.1f} s")
+
+
 def interruptible(command: Callable[..., None]) -> Callable[..., None]:
     """``command`` ending on SIGINT or SIGTERM with one line, "interrupted: N of M tasks
     stored; rerun the same command to resume" (from ``StudyInterrupted``), and exit code
@@ -285,9 +294,5 @@ def resilience(
             spec, out, engine, progress, target=target, target_controller=controller,
             notes=note), "windows")
         print_summary(result.summary)
-        study = result.summary["study"]
-        out_console.print(
-            f"{result.computed} task(s) run, {result.skipped} found done; "
-            f"{study['tasks_ok']} ok, {study['tasks_error']} failed; wrote {out}/ "
-            f"(windows.parquet, summary.json, resiliency_vs_cost.png, served_by_month.png) "
-            f"in {time.perf_counter() - t0:.1f} s")
+        said_done(result, out, "windows.parquet, summary.json, resiliency_vs_cost.png, "
+                  "served_by_month.png", t0)

@@ -35,21 +35,12 @@ from resilient_hems.cli.common import (
     out_console,
     user_errors,
 )
-from resilient_hems.cli.resilience import interruptible, run_study
+from resilient_hems.cli.resilience import interruptible, run_study, said_done
 from resilient_hems.config import load_config
 from resilient_hems.report.tables import share_cell, spread_cell
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Studies beyond the paper (forecast errors, sensing).")
-
-
-def said_done(result: Any, out: Path, files: str, t0: float) -> None:
-    """The study's last line: tasks run and found done, ok and failed, what it wrote."""
-    study = result.summary["study"]
-    out_console.print(
-        f"{result.computed} task(s) run, {result.skipped} found done; {study['tasks_ok']} ok, "
-        f"{study['tasks_error']} failed; wrote {out}/ ({files}) in "
-        f"{time.perf_counter() - t0:.1f} s")
 
 
 def _num(x: float | None, fmt: str = ".2f") -> str:

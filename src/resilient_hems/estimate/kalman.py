@@ -3,7 +3,7 @@ the battery's, each fed the step's reading when it is valid.
 
 Fridge (state T [degC]). Predict through the fridge model with the compressor as it was
 served and the house temperature the forecast gave for the step just served (the ``none``
-estimator's ``house_temperature_for_step``): ``T = a T + b_on_c u + d T_house``,
+estimator's ``base.house_temperature_for_step``): ``T = a T + b_on_c u + d T_house``,
 ``P = a^2 P + Q`` with ``Q = fridge_process_sd_c^2`` plus the family's door openings
 second moment per step (``models.doors.door_disturbance_sd_c``: the house's habits, not
 their realisation). Update with a valid reading ``z``:
@@ -52,13 +52,15 @@ import math
 from dataclasses import dataclass, field
 
 from resilient_hems.config import EstimatorConfig
-from resilient_hems.estimate.base import EstimatorModel
-from resilient_hems.estimate.model import NAN, house_temperature_for_step
+from resilient_hems.estimate.base import (
+    NAN,
+    EstimatorModel,
+    State,
+    battery_unseen,
+    house_temperature_for_step,
+    state_estimate,
+)
 from resilient_hems.messages import Forecast, Observation, StateEstimate, StateSource
-from resilient_hems.models.battery import next_energy_wh
-from resilient_hems.models.fridge import next_temperature_c
-
-_State = tuple[float, float, StateSource, int]  # mean, variance, source, steps unread
 
 
 def _update(mean: float, var: float, z: float, r: float) -> tuple[float, float]:
@@ -74,8 +76,8 @@ class KalmanEstimator:
 
     model: EstimatorModel
     cfg: EstimatorConfig = field(default_factory=EstimatorConfig)
-    _t: _State | None = None
-    _e: _State | None = None
+    _t: State | None = None
+    _e: State | None = None
     _t_house_c: float = NAN  # the forecast's house temperature for the step just served
     _t_read: bool = False  # the fridge's state rests on a reading (False: on the prior)
 
@@ -95,17 +97,14 @@ class KalmanEstimator:
         self._t, self._e = t, e
         self._t_house_c = house_temperature_for_step(forecast, self._t_house_c)
         e_mean = min(max(e[0], 0.0), self.model.battery.e_hi_wh) if math.isfinite(e[0]) else e[0]
-        return StateEstimate(t_fr_c=t[0], t_fr_sd_c=math.sqrt(t[1]), e_bat_wh=e_mean,
-                             e_bat_sd_wh=math.sqrt(e[1]), t_fr_source=t[2], e_bat_source=e[2],
-                             t_fr_steps_unread=t[3], e_bat_steps_unread=e[3])
+        return state_estimate(t, e, e_mean)
 
-    def _fridge(self, obs: Observation) -> _State:
-        m, served, last = self.model, obs.served, self._t
+    def _fridge(self, obs: Observation) -> State:
+        m = self.model
         valid = m.t_fr_valid(obs)
-        if last is not None and served is not None and math.isfinite(self._t_house_c):
-            mean, var, _, unread = last
-            mean = float(next_temperature_c(mean, served.fridge_on, self._t_house_c, m.fridge))
-            var = m.fridge.a ** 2 * var + m.fridge_process_var_c2(self.cfg.fridge_process_sd_c)
+        p = m.predict_fridge(self._t, obs.served, self._t_house_c, self.cfg.fridge_process_sd_c)
+        if p is not None:
+            mean, var, unread = p
             if not valid:
                 return mean, var, StateSource.MODEL, unread + 1
             if self._t_read:
@@ -114,24 +113,18 @@ class KalmanEstimator:
         self._t_read = valid
         if valid:
             return obs.t_fr_c, self.fridge_noise_var_c2, StateSource.MEASURED, 0
-        half = 0.5 * (m.t_hi_c - m.t_lo_c)
-        unread = 0 if last is None else last[3]
-        return m.prior_c, half * half, StateSource.PRIOR, unread + 1
+        return m.fridge_prior(self._t)
 
-    def _battery(self, obs: Observation) -> _State:
-        m, served, last = self.model, obs.served, self._e
+    def _battery(self, obs: Observation) -> State:
+        m = self.model
         valid = m.e_bat_valid(obs)
-        if last is not None and served is not None and math.isfinite(last[0]):
-            mean, var, _, unread = last
-            b = m.battery
-            mean = next_energy_wh(mean, served.charge_wh, served.discharge_wh, b.eta_charge,
-                                  b.eta_discharge)
-            var = var + self.cfg.battery_process_sd_wh ** 2
+        p = m.predict_battery(self._e, obs.served, self.cfg.battery_process_sd_wh)
+        if p is not None:
+            mean, var, unread = p
             if not valid:
                 return mean, var, StateSource.MODEL, unread + 1
             return (*_update(mean, var, obs.e_bat_wh, self.battery_noise_var_wh2),
                     StateSource.MEASURED, 0)
         if valid:
             return obs.e_bat_wh, self.battery_noise_var_wh2, StateSource.MEASURED, 0
-        unread = 0 if last is None else last[3]
-        return NAN, NAN, StateSource.UNSEEN, unread + 1
+        return battery_unseen(self._e)

@@ -186,6 +186,13 @@ class TaskRows:
     computed: int
     skipped: int
 
+    def in_plan_order(self) -> pd.DataFrame:
+        """The rows in the order of the plan's tasks (the store's is the order they
+        finished in)."""
+        order = {t.key: i for i, t in enumerate(self.plan.tasks)}
+        rows = self.rows.sort_values("key", key=lambda k: k.map(order), kind="stable")
+        return rows.reset_index(drop=True)
+
 
 def dask_setup(worker: object) -> None:
     """Dask preload hook, run in each local worker process as it starts: the worker dies

@@ -146,7 +146,7 @@ from resilient_hems.studies.resilience import (
     window_starts,
 )
 from resilient_hems.studies.scenario import run_scenario
-from resilient_hems.studies.store import ROW_TYPES
+from resilient_hems.studies.store import study_row_types
 
 STORE = "forecast_error.parquet"
 RESULTS = "forecast_error.json"
@@ -175,13 +175,12 @@ FOOD: tuple[str, ...] = ("food_safe_usda", "food_safe_cdc")
 
 MEASURED = "pv_error_measured_pct"
 
-LABEL_TYPES: dict[str, pa.DataType] = {
-    "key": pa.string(), "forecaster": pa.string(), "error_pct": pa.float64(),
-    "seed": pa.int64(), "window": pa.string(), "window_start": pa.string(),
-    "window_end": pa.string(), "days": pa.float64(), "controller": pa.string(),
-    **{c: t for c, t in ROW_TYPES.items() if c != "key"},
-    MEASURED: pa.float64(), "pv_error_bias_pct": pa.float64(), "pv_error_samples": pa.int64(),
-}
+LABEL_TYPES: dict[str, pa.DataType] = study_row_types({
+    "forecaster": pa.string(), "error_pct": pa.float64(), "seed": pa.int64(),
+    "window": pa.string(), "window_start": pa.string(), "window_end": pa.string(),
+    "days": pa.float64(), "controller": pa.string(), MEASURED: pa.float64(),
+    "pv_error_bias_pct": pa.float64(), "pv_error_samples": pa.int64(),
+})
 """The row's own columns, typed so that every part of the store agrees on them."""
 
 JSON_COLUMNS: tuple[str, ...] = (
@@ -461,9 +460,7 @@ def run_forecast_error(
     with runner.interruptible():
         done = runner.run(plan, progress)
         tasks = done.plan.tasks
-        order = {t.key: i for i, t in enumerate(tasks)}
-        rows = done.rows.sort_values("key", key=lambda k: k.map(order), kind="stable")
-        rows = rows.reset_index(drop=True)
+        rows = done.in_plan_order()
         summary = {
             "study": _study(spec, done.plan.shared, rows, len(tasks), done.computed,
                             time.perf_counter() - t0),
@@ -562,14 +559,24 @@ def summary_table(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str,
             "controller": controller, "runs": len(g), "ok": len(ok), "errors": len(g) - len(ok),
             "seeds": int(g["seed"].nunique()), "windows": int(g["window_start"].nunique()),
         }
-        for col in (*METRICS, MEASURED):
-            stats = spread_stats(ok[col]) if col in ok else spread_stats(pd.Series(dtype=float))
-            entry.update({f"{col}_{k}": v for k, v in stats.items()})
-        for col in FOOD:
-            entry.update({f"{col}_{k}": v for k, v in spread_stats(safe_verdicts(g, col)).items()})
-            entry[f"{col}_unknown"] = unknown_verdicts(g, col)
-        table.append(entry)
+        table.append({**entry, **group_stats(g, (*METRICS, MEASURED))})
     return table
+
+
+def group_stats(g: pd.DataFrame, metrics: Sequence[str]) -> dict[str, Any]:
+    """A group of runs' summary: the mean, min and max of each of ``metrics`` over the
+    runs that ran (``<metric>_mean``, ...), the same of the runs judged safe for good by
+    each food rule (:func:`safe_verdicts`, over every run) and how many have no verdict
+    (``<rule>_unknown``)."""
+    ok = g[g["status"] == "ok"]
+    out: dict[str, Any] = {}
+    for col in metrics:
+        stats = spread_stats(ok[col]) if col in ok else spread_stats(pd.Series(dtype=float))
+        out.update({f"{col}_{k}": v for k, v in stats.items()})
+    for col in FOOD:
+        out.update({f"{col}_{k}": v for k, v in spread_stats(safe_verdicts(g, col)).items()})
+        out[f"{col}_unknown"] = unknown_verdicts(g, col)
+    return out
 
 
 def curves(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str, Any]]:
@@ -605,13 +612,11 @@ def _seed_spread(values: pd.Series, seed: pd.Series) -> dict[str, float | None]:
             "hi": float(per_seed.max())}
 
 
-def json_rows(rows: pd.DataFrame) -> list[dict[str, Any]]:
-    """The rows as ``forecast_error.json`` has them: :data:`JSON_COLUMNS` (None where a
-    row has no value)."""
-    out = []
-    for rec in rows.to_dict(orient="records"):
-        out.append({c: plain(rec.get(c)) for c in JSON_COLUMNS})
-    return out
+def json_rows(rows: pd.DataFrame, columns: Sequence[str] = JSON_COLUMNS
+              ) -> list[dict[str, Any]]:
+    """The rows as a study's JSON has them: ``columns`` (default ``forecast_error.json``'s,
+    :data:`JSON_COLUMNS`), None where a row has no value."""
+    return [{c: plain(rec.get(c)) for c in columns} for rec in rows.to_dict(orient="records")]
 
 
 def plain(v: Any) -> Any:

@@ -12,7 +12,7 @@ version and a digest of the weather), and its row goes to the Parquet dataset
 
 How the tasks run (in this process or on Dask, resumable after a kill, interruptible with
 :class:`StudyInterrupted`) is ``studies.engine``, shared with ``hems study forecast-error``;
-its names are re-exported here.
+the names a caller needs (``Engine``, ``StudyInterrupted``) are in ``studies.engine``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ import pandas as pd
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
 from resilient_hems.control.factory import resolve
 from resilient_hems.results import write_json
-from resilient_hems.studies.engine import INFRASTRUCTURE_ERRORS as INFRASTRUCTURE_ERRORS
 from resilient_hems.studies.engine import (
     Engine,
     Notes,
@@ -40,15 +39,10 @@ from resilient_hems.studies.engine import (
     TaskRunner,
     VariantRunTask,
     check_variants,
-    open_client,
     task_row,
 )
-from resilient_hems.studies.engine import SchedulerError as SchedulerError
-from resilient_hems.studies.engine import StudyInterrupted as StudyInterrupted
-from resilient_hems.studies.engine import connect as connect
-from resilient_hems.studies.engine import dask_setup as dask_setup
 from resilient_hems.studies.resilience_results import (
-    _COLUMN_TYPES,
+    WINDOW_COLUMN_TYPES,
     Target,
     cheapest_answer,
     month_table,
@@ -65,7 +59,6 @@ from resilient_hems.weather import (
 
 PACKAGE_VERSION = version("resilient-hems")
 
-_client = open_client  # its name when it was defined here
 
 
 @dataclass(frozen=True)
@@ -227,12 +220,12 @@ def run_resilience(
     """Run (or finish) the study into ``out``: ``windows.parquet``, ``summary.json`` (the
     per-size table, the month table, and with ``target`` the cheapest sizes) and the
     figures. ``weather`` replaces the scenario's (already on the simulation step);
-    ``notes`` is told of damaged parts set aside (``WindowStore``). Raises OutputError for
+    ``notes`` is told of damaged parts set aside (``store.TaskStore``). Raises OutputError for
     an ``out`` that cannot be a folder, :class:`SchedulerError` for a scheduler that cannot
     be used (before anything is read), :class:`StudyInterrupted` on a KeyboardInterrupt."""
     t0 = time.perf_counter()
     runner = TaskRunner(out, "windows.parquet", run_window, engine, label="resilience",
-                        column_types=_COLUMN_TYPES, notes=notes)
+                        column_types=WINDOW_COLUMN_TYPES, notes=notes)
     base = study_base(spec.base)
 
     def plan() -> Plan:

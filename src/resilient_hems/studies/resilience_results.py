@@ -1,9 +1,9 @@
 """The results of a year of outage windows (``studies.resilience``): the rows on disk (the
-Parquet dataset ``windows.parquet``, one row per task, :class:`WindowStore`), what they say
+Parquet dataset ``windows.parquet``, one row per task, :func:`read_windows`), what they say
 per size and controller (the table of ``summary.json``) and by start month (the heat map),
 and the cheapest size meeting a target.
 
-The store is ``studies.store``'s, its columns typed for window rows (:class:`WindowStore`).
+The store is ``studies.store``'s, its columns typed for window rows (:data:`WINDOW_COLUMN_TYPES`).
 A window counts as *served* when the fridge got power every time it needed it
 (``fridge_not_served_h_per_day == 0``), as served *within tolerance* when it went without for
 at most ``tolerance_h`` hours per day, and as *food safe* by the run's USDA and CDC verdicts
@@ -29,40 +29,22 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from resilient_hems.studies.store import DAMAGED_SUFFIX as DAMAGED_SUFFIX
-from resilient_hems.studies.store import ROW_TYPES, TaskStore, arrow_table, read_rows
-from resilient_hems.studies.store import WALL_CLOCK_COLUMNS as WALL_CLOCK_COLUMNS
-from resilient_hems.studies.store import StudyLocked as StudyLocked
-from resilient_hems.studies.store import one_line as one_line
+from resilient_hems.studies.store import read_rows, study_row_types
 
-_COLUMN_TYPES: dict[str, pa.DataType] = {
-    "key": pa.string(), "size": pa.string(), "panels": pa.int64(), "strings": pa.int64(),
+WINDOW_COLUMN_TYPES: dict[str, pa.DataType] = study_row_types({
+    "size": pa.string(), "panels": pa.int64(), "strings": pa.int64(),
     "cost_usd": pa.float64(), "controller": pa.string(), "start": pa.string(),
     "end": pa.string(), "month": pa.int64(), "days": pa.float64(),
-    **{c: t for c, t in ROW_TYPES.items() if c != "key"},
-}
+})
 """A window row's own columns, typed so that every part agrees on them (``store``): the
 study's labels, then the columns of every study's row; the run's metrics follow them with
 the types of their values."""
 
 
-class WindowStore(TaskStore):
-    """The dataset ``windows.parquet`` of a year study: a :class:`TaskStore` with the window
-    rows' columns typed (``_COLUMN_TYPES``)."""
-
-    def __init__(self, folder: Path, batch: int = 50, flush_s: float = 5.0,
-                 notes: Callable[[str], None] | None = None):
-        super().__init__(folder, batch, flush_s, notes, column_types=_COLUMN_TYPES)
-
-
-def _arrow_table(rows: list[dict[str, Any]]) -> pa.Table:
-    return arrow_table(rows, _COLUMN_TYPES)
-
-
 def read_windows(folder: Path) -> pd.DataFrame:
     """The rows of a ``windows.parquet`` dataset (``store.read_rows``; empty: the window
     rows' columns)."""
-    return read_rows(folder, _COLUMN_TYPES)
+    return read_rows(folder, WINDOW_COLUMN_TYPES)
 
 
 TARGET_METRICS: dict[str, str] = {

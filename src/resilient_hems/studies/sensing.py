@@ -66,11 +66,9 @@ from resilient_hems.studies.engine import (
 from resilient_hems.studies.forecast_error import (
     FOOD,
     METRICS,
+    group_stats,
+    json_rows,
     jsonable,
-    plain,
-    safe_verdicts,
-    spread_stats,
-    unknown_verdicts,
 )
 from resilient_hems.studies.resilience import (
     PACKAGE_VERSION,
@@ -79,7 +77,7 @@ from resilient_hems.studies.resilience import (
     weather_sha256,
 )
 from resilient_hems.studies.scenario import run_scenario
-from resilient_hems.studies.store import ROW_TYPES
+from resilient_hems.studies.store import study_row_types
 
 STORE = "sensing.parquet"
 RESULTS = "sensing.json"
@@ -143,12 +141,10 @@ QUICK = ("exact", "noisy", "noisy+kalman")
 ESTIMATION = ("est_t_fr_rmse_c", "est_e_bat_rmse_wh")
 """The estimator's errors against the plant's truth [degC, Wh]."""
 
-LABEL_TYPES: dict[str, pa.DataType] = {
-    "key": pa.string(), "sensing": pa.string(), "seed": pa.int64(),
-    "window_start": pa.string(), "days": pa.float64(), "controller": pa.string(),
-    **{c: t for c, t in ROW_TYPES.items() if c != "key"},
-    **{c: pa.float64() for c in ESTIMATION},
-}
+LABEL_TYPES: dict[str, pa.DataType] = study_row_types({
+    "sensing": pa.string(), "seed": pa.int64(), "window_start": pa.string(),
+    "days": pa.float64(), "controller": pa.string(), **{c: pa.float64() for c in ESTIMATION},
+})
 
 JSON_COLUMNS: tuple[str, ...] = (
     "key", "sensing", "seed", "window_start", "days", "controller", "status", "error_type",
@@ -268,9 +264,7 @@ def run_sensing(spec: SensingSpec, out: Path, engine: Engine | None = None,
 
     with runner.interruptible():
         done = runner.run(plan, progress)
-        order = {t.key: i for i, t in enumerate(done.plan.tasks)}
-        rows = done.rows.sort_values("key", key=lambda k: k.map(order), kind="stable")
-        rows = rows.reset_index(drop=True)
+        rows = done.in_plan_order()
         table = summary_table(rows, spec)
         summary = {"study": {
             "sensings": [{"sensing": s.name, "description": s.description,
@@ -284,18 +278,16 @@ def run_sensing(spec: SensingSpec, out: Path, engine: Engine | None = None,
             "tasks_error": int((rows["status"] != "ok").sum()), "computed_now": done.computed,
             "wall_s": time.perf_counter() - t0, "package_version": PACKAGE_VERSION,
         }, "summary": table}
-        rows_json = [{c: plain(r.get(c)) for c in JSON_COLUMNS}
-                     for r in rows.to_dict(orient="records")]
-        write_json(out / RESULTS, jsonable({**summary, "rows": rows_json}))
+        write_json(out / RESULTS, jsonable({**summary, "rows": json_rows(rows, JSON_COLUMNS)}))
         write_atomic(out / TABLE, markdown_table(table, spec))
     return SensingResult(summary, rows, done.computed, done.skipped)
 
 
 def summary_table(rows: pd.DataFrame, spec: SensingSpec) -> list[dict[str, Any]]:
     """One entry per (configuration, controller): counts, the mean, min and max over the
-    seeds of :data:`METRICS` and :data:`ESTIMATION`, and the share of all its runs judged safe for
-    good by each food rule (``forecast_error.safe_verdicts``: unknown and "safe so far"
-    count as not safe; ``*_unknown``: the runs without a verdict)."""
+    seeds of :data:`METRICS` and :data:`ESTIMATION`, and the share of all its runs judged
+    safe for good by each food rule (``forecast_error.group_stats``: unknown and "safe so
+    far" count as not safe; ``*_unknown``: the runs without a verdict)."""
     out = []
     for sensing in spec.sensings:
         for controller in spec.controllers:
@@ -303,13 +295,8 @@ def summary_table(rows: pd.DataFrame, spec: SensingSpec) -> list[dict[str, Any]]
             ok = g[g["status"] == "ok"]
             entry: dict[str, Any] = {"sensing": sensing.name, "controller": controller,
                                      "description": sensing.description, "runs": len(g),
-                                     "ok": len(ok), "errors": len(g) - len(ok)}
-            for col in (*METRICS, *ESTIMATION):
-                stats = spread_stats(ok[col]) if col in ok else spread_stats(pd.Series())
-                entry.update({f"{col}_{k}": v for k, v in stats.items()})
-            for col in FOOD:
-                entry[f"{col}_mean"] = spread_stats(safe_verdicts(g, col))["mean"]
-                entry[f"{col}_unknown"] = unknown_verdicts(g, col)
+                                     "ok": len(ok), "errors": len(g) - len(ok),
+                                     **group_stats(g, (*METRICS, *ESTIMATION))}
             out.append(entry)
     return out
 

@@ -39,6 +39,12 @@ ROW_TYPES: dict[str, pa.DataType] = {
 (a part whose rows all passed would otherwise store the empty ``error`` column as type
 null); a study's labels and the run's metrics follow them."""
 
+def study_row_types(labels: Mapping[str, pa.DataType]) -> dict[str, pa.DataType]:
+    """The types of a study's rows: its ``labels`` (``key`` first), then :data:`ROW_TYPES`'
+    columns; the run's metrics take the types of their values."""
+    return {"key": pa.string(), **labels, **{c: t for c, t in ROW_TYPES.items() if c != "key"}}
+
+
 DAMAGED_SUFFIX = ".damaged"
 """Appended to the name of a part that cannot be read: set aside, out of the dataset."""
 
