@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
+from resilient_hems.studies.scenario import resolve_scenario
 
 
 def sampled_horizons(bench_json: Path, case: str
@@ -22,7 +22,8 @@ def sampled_horizons(bench_json: Path, case: str
     if comp is None:
         raise SystemExit(f"{bench_json} has no comparison for case {case!r}")
     days = float(result["scenario"]["days"])
-    cfg = resolve(ScenarioConfig().updated(simulation={"days": days}), case).config
+    cfg = resolve_scenario(ScenarioConfig(), case,
+                           options=[("the bench's days", {"simulation": {"days": days}})]).config
     exo = build_exogenous(cfg)
     model = controller_model(cfg)
     n = model.n

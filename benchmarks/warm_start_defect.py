@@ -13,16 +13,15 @@ cold ``solve_dp`` of the same horizon gave J = -5123 with the compressor on. Now
 from __future__ import annotations
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.dp import solve_dp
 from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
 from resilient_hems.exogenous import build_exogenous
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 from resilient_hems.systems import PAPER_SIZES
 
 cfg = PAPER_SIZES["E"].apply(ScenarioConfig()).updated(
     simulation={"start": "2017-09-12T00:00:00-05:00", "days": 1.0})
-r = run_scenario(resolve(cfg, "mpc"))
+r = run_scenario(resolve_scenario(cfg, "mpc"))
 ts, m = r.timeseries, controller_model(cfg)
 print("fridge not served h/day", r.metrics["fridge_not_served_h_per_day"],
       "max T", r.metrics["fridge_max_c"])

@@ -1,5 +1,7 @@
 """Exogenous series of a scenario, computed once from its weather: PV energy potential,
-indoor house temperature (AC off) and secondary-load demand per step.
+indoor house temperature (AC off) and secondary-load demand per step, and what the offline
+forecasters need besides: the house model, its state at the start of every step, the sun's
+geometry of the house and pvlib's clear sky.
 
 The series cover the simulated period plus one controller horizon, so a perfect forecast
 is a slice of them and the last step of the run still sees a full horizon. Weather on
@@ -18,7 +20,7 @@ import pandas as pd
 import pvlib
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.models.house import indoor_temperature
+from resilient_hems.models.house import HouseGeometry, HouseModel, house_geometry, house_states
 from resilient_hems.models.loads import secondary_demand_w
 from resilient_hems.models.pv import array_irradiance_w_m2, pv_energy_wh
 from resilient_hems.weather import infer_step_s, read_weather, resample_weather, select_period
@@ -36,6 +38,10 @@ class Exogenous:
     pv_clearsky_wh: np.ndarray  # upper bound of pv_wh under a clear sky [Wh]
     pv_clearsky_model_wh: np.ndarray  # PV under pvlib's clear sky (no margin) [Wh]
     n_steps: int  # simulated steps (the rest is the last horizon's look-ahead)
+    house: HouseModel  # the house's discrete model at the simulation's step
+    house_state_c: np.ndarray  # (n, 4): its state at the start of each step [degC]
+    house_geometry: HouseGeometry  # the sun's geometry of the house per step
+    dni_clearsky_w_m2: np.ndarray  # pvlib's Ineichen clear-sky DNI per step [W/m2]
 
 
 def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) -> Exogenous:
@@ -58,20 +64,26 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
         cfg.pv,
         step,
     )
-    t_house = indoor_temperature(
-        period, cfg.house, cfg.site.latitude_deg, cfg.site.longitude_deg, step
-    )
+    site = cfg.site
+    geometry = house_geometry(period.index, site.latitude_deg, site.longitude_deg, step)
+    house = HouseModel.of(cfg.house, step)
+    _, states = house_states(period, house, site.latitude_deg, site.longitude_deg, geometry)
     secondary = secondary_demand_w(period.index, cfg.loads.secondary) * step / 3600.0
-    clear = clearsky_model_pv_wh(period, cfg)
+    sky = clear_sky(period, cfg)
+    clear = clearsky_model_pv_wh(period, sky, cfg)
     return Exogenous(
         pv_clearsky_wh=clearsky_bound_wh(clear, step),
         pv_clearsky_model_wh=clear,
         times=period.index,
         weather=period,
         pv_wh=pv,
-        t_house_c=np.asarray(t_house, dtype=float),
+        t_house_c=states[:-1, 1].copy(),
         secondary_wh=secondary,
         n_steps=sim.n_steps,
+        house=house,
+        house_state_c=states[:-1],
+        house_geometry=geometry,
+        dni_clearsky_w_m2=sky["dni"].to_numpy(dtype=float),
     )
 
 
@@ -85,25 +97,29 @@ averages held over finer steps, so near sunrise and sunset a held value can exce
 clear sky of the step itself several times over."""
 
 
-def clearsky_model_pv_wh(weather: pd.DataFrame, cfg: ScenarioConfig) -> np.ndarray:
-    """PV per step under pvlib's Ineichen clear sky at the site, with the weather's air
-    temperature and wind for the module temperature [Wh]: the clear-sky forecaster's base,
-    what a house without internet computes from the sun's geometry, but for the module
-    temperature, which here uses the true air temperature and wind of the step (a house
-    would use its own thermometer's; the module's temperature coefficient makes that about
-    0.4 % of the PV per degC of difference)."""
+def clear_sky(weather: pd.DataFrame, cfg: ScenarioConfig) -> pd.DataFrame:
+    """pvlib's Ineichen clear sky at the site in the middle of each of the weather's steps,
+    indexed by the steps' starts: columns ``ghi``, ``dni``, ``dhi`` [W/m2]."""
     site, step = cfg.site, cfg.simulation.step_s
     location = pvlib.location.Location(site.latitude_deg, site.longitude_deg,
                                        altitude=site.altitude_m)
     sky = location.get_clearsky(weather.index + pd.Timedelta(seconds=step / 2))
     sky.index = weather.index
-    clear = sky[["ghi", "dni", "dhi"]].assign(
-        temp_air=weather["temp_air"], wind_speed=weather["wind_speed"]
-    )
-    irradiance = array_irradiance_w_m2(clear, cfg.pv, site)
-    return pv_energy_wh(
-        irradiance, clear["temp_air"].to_numpy(), clear["wind_speed"].to_numpy(), cfg.pv, step
-    )
+    return sky[["ghi", "dni", "dhi"]]
+
+
+def clearsky_model_pv_wh(weather: pd.DataFrame, sky: pd.DataFrame, cfg: ScenarioConfig
+                         ) -> np.ndarray:
+    """PV per step under the clear sky ``sky`` (:func:`clear_sky` of ``weather``), with the
+    weather's air temperature and wind for the module temperature [Wh]: the clear-sky
+    forecaster's base, what a house without internet computes from the sun's geometry, but
+    for the module temperature, which here uses the true air temperature and wind of the
+    step (a house would use its own thermometer's; the module's temperature coefficient
+    makes that about 0.4 % of the PV per degC of difference)."""
+    clear = sky.assign(temp_air=weather["temp_air"], wind_speed=weather["wind_speed"])
+    irradiance = array_irradiance_w_m2(clear, cfg.pv, cfg.site)
+    return pv_energy_wh(irradiance, clear["temp_air"].to_numpy(), clear["wind_speed"].to_numpy(),
+                        cfg.pv, cfg.simulation.step_s)
 
 
 def clearsky_bound_wh(clearsky_pv_wh: np.ndarray, step_s: int) -> np.ndarray:

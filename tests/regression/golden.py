@@ -55,13 +55,12 @@ def fingerprint(ts: pd.DataFrame, metrics: dict[str, Any]) -> dict[str, Any]:
 
 if __name__ == "__main__":
     from resilient_hems.config import ScenarioConfig
-    from resilient_hems.control.factory import resolve
-    from resilient_hems.studies.scenario import run_scenario
+    from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 
     cfg = ScenarioConfig()
     golden = {}
     for kind in RUNS:
-        result = run_scenario(resolve(cfg, kind))
+        result = run_scenario(resolve_scenario(cfg, kind))
         golden[kind] = fingerprint(result.timeseries, result.metrics)
     GOLDEN.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
     print(f"wrote {GOLDEN}")

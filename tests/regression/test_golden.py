@@ -14,8 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from golden import GOLDEN, RUNS, fingerprint
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +24,7 @@ def golden():
 
 @pytest.mark.parametrize("kind", RUNS)
 def test_irma_week_is_unchanged(kind, golden):
-    result = run_scenario(resolve(ScenarioConfig(), kind))
+    result = run_scenario(resolve_scenario(ScenarioConfig(), kind))
     got, want = fingerprint(result.timeseries, result.metrics), golden[kind]
     assert got["column_order"] == want["column_order"]
     assert got["dtypes"] == want["dtypes"]

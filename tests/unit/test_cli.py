@@ -51,6 +51,33 @@ def test_bad_input_gives_one_message_and_exit_2(tmp_path, toml, needle):
     assert "Traceback" not in res.output
 
 
+def test_a_value_the_toml_sets_that_a_variant_or_an_option_replaces_is_one_note(tmp_path):
+    """The issue's example: ``--controller mpc_paper`` replaced the user's ``weights``
+    silently; the run's metrics record how its scenario was resolved."""
+    cfg = tmp_path / "mine.toml"
+    cfg.write_text('[controller]\nweights = "priority"\n[faults]\nseed = 7\n'
+                   "[simulation]\ndays = 0.25\n")
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["simulate", "--config", str(cfg), "--controller", "mpc_paper",
+                              "--inject", "seed=3", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    notes = [" ".join(line.split()) for line in res.stderr.splitlines()
+             if line.startswith("note:")]
+    assert notes == [
+        'note: controller mpc_paper sets controller.weights = "paper" over the '
+        'configuration\'s "priority"',
+        "note: the command line sets faults.seed = 3 over the configuration's 7"]
+    marker = json.loads((out / "metrics_mpc_paper.json").read_text())
+    layers = marker["provenance"]["layers"]
+    assert [layer["source"] for layer in layers] == [
+        "defaults", "the configuration", "controller mpc_paper", "the command line"]
+    assert layers[1]["sets"] == {"controller.weights": "priority", "faults.seed": 7,
+                                 "simulation.days": 0.25}
+    assert layers[3]["sets"] == {"faults.seed": 3}
+    resolved = tomllib.loads(marker["config_toml"])
+    assert (resolved["controller"]["weights"], resolved["faults"]["seed"]) == ("paper", 3)
+
+
 def test_unknown_controller_is_rejected():
     from resilient_hems.control.factory import VARIANTS
 
@@ -184,3 +211,14 @@ def test_kernels_that_cannot_run_in_c_are_told_in_a_line(env, rc, needle) -> Non
     assert "Traceback" not in text
     if rc == 2:
         assert len([ln for ln in text.splitlines() if ln.strip()]) == 1, text
+
+
+@pytest.mark.parametrize("command", [["study", "forecast-error"], ["study", "sensing"],
+                                     ["resilience"], ["survival"]])
+def test_an_unknown_controller_of_a_study_is_one_line_before_anything_runs(tmp_path, command):
+    out = tmp_path / "o"
+    res = runner.invoke(app, [*command, "--out", str(out), "--controllers", "mpc,mpc_typo"])
+    assert res.exit_code == 2, res.output
+    assert "--controllers 'mpc,mpc_typo': unknown mpc_typo; choose from baseline" in " ".join(
+        res.output.split())
+    assert "Traceback" not in res.output and not out.exists()

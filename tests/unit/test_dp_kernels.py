@@ -100,10 +100,9 @@ def test_the_numpy_passes_run_without_numba() -> None:
     code = (
         "import sys\n"
         "from resilient_hems.config import ScenarioConfig\n"
-        "from resilient_hems.control.factory import resolve\n"
-        "from resilient_hems.studies.scenario import run_scenario\n"
+        "from resilient_hems.studies.scenario import resolve_scenario, run_scenario\n"
         "cfg = ScenarioConfig().updated(simulation={'days': 0.25})\n"
-        "r = run_scenario(resolve(cfg, 'mpc_numpy'))\n"
+        "r = run_scenario(resolve_scenario(cfg, 'mpc_numpy'))\n"
         "assert r.metrics['steps'] == 36, r.metrics['steps']\n"
         "print('numba' in sys.modules, 'llvmlite' in sys.modules)\n"
     )

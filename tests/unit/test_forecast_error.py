@@ -14,14 +14,13 @@ import pytest
 from typer.testing import CliRunner
 
 from resilient_hems.cli import app
-from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
+from resilient_hems.config import ScenarioConfig, load_config
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.studies import forecast_error as fe
 from resilient_hems.studies.engine import Engine
 from resilient_hems.studies.reproduction_doc import forecast_error_table
 from resilient_hems.studies.resilience import task_key, to_toml
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import replay, resolve_scenario, run_scenario
 from resilient_hems.studies.store import WALL_CLOCK_COLUMNS
 
 PROMISED = ("forecaster", "error_pct", "seed", "window_start", "window", "controller",
@@ -55,10 +54,10 @@ def test_the_full_grid_has_every_forecaster_controller_and_window(weathers):
     tasks = fe.make_tasks(spec, w, digests)
     # perfect, persistence, clearsky, noisy 0 (one seed), noisy 10/20/30/50 x seeds 0..4
     assert len(spec.forecasters) == 3 + 1 + 4 * 5
-    starts = fe.window_starts(w["year"], 28)
-    assert (len(starts), starts[0].isoformat(), starts[-1].isoformat()) == (
-        14, "2017-01-01T00:00:00-05:00", "2017-12-31T00:00:00-05:00")
-    assert len(tasks) == 24 * 2 * (1 + 14)
+    starts = fe.window_starts(w["year"], fe.YEAR_EVERY_DAYS)
+    assert [s.strftime("%m-%d") for s in starts] == [
+        "01-01", "02-26", "04-23", "06-18", "08-13", "10-08", "12-03"]  # the year's worst last
+    assert len(tasks) == 24 * 2 * (1 + 7)
     assert len({t.key for t in tasks}) == len(tasks)
     irma = [t for t in tasks if t.window == "irma"]
     assert {(t.start, t.end, t.days) for t in irma} == {
@@ -184,11 +183,28 @@ def test_the_measured_error_of_a_noisy_run(tiny):
     assert result.rows["pv_error_samples"].between(60, 90).all()
 
 
+def test_a_row_and_the_folders_config_toml_rebuild_the_scenario_it_ran(tiny, weathers):
+    """The run's provenance: the folder's config.toml (the study's base) and the row's
+    ``scenario_layers`` give back the very scenario whose TOML the row's key hashes."""
+    out, result = tiny
+    _, digests = weathers
+    base = load_config(out / "config.toml")
+    for row in result.rows.itertuples():
+        provenance = json.loads(row.scenario_layers)
+        assert provenance["controller"] == row.controller
+        assert [layer["source"] for layer in provenance["layers"]] == [
+            "controller baseline", "window 2017-09-11T00:00:00-05:00",
+            f"forecaster {'perfect' if row.forecaster == 'perfect' else 'noisy 30 %'}"]
+        scenario = replay(base, provenance["layers"])
+        assert row.key == task_key(f"# window: irma\n{to_toml(scenario)}", row.controller,
+                                   digests["irma"])
+
+
 def test_perfect_rows_are_a_plain_run_of_the_same_window(tiny):
     _, result = tiny
     row = result.rows.set_index("forecaster").loc["perfect"]
-    direct = run_scenario(resolve(ScenarioConfig().updated(simulation={"days": 1.0}),
-                                  "baseline")).metrics
+    direct = run_scenario(resolve_scenario(ScenarioConfig().updated(simulation={"days": 1.0}),
+                                           "baseline")).metrics
     for name, value in direct.items():
         if name in WALL_CLOCK_COLUMNS:
             continue

@@ -16,8 +16,13 @@ from resilient_hems.forecast.clearsky import ClearSkyForecaster
 from resilient_hems.forecast.factory import make_forecaster
 from resilient_hems.forecast.noisy import NoisyForecaster
 from resilient_hems.forecast.perfect import PerfectForecaster
-from resilient_hems.forecast.persistence import PersistenceForecaster
+from resilient_hems.forecast.persistence import (
+    PersistenceForecaster,
+    persisted,
+    pv_sky_index,
+)
 from resilient_hems.messages import Observation
+from resilient_hems.models.house import house_states
 
 CFG = ScenarioConfig().updated(simulation={"days": 3})
 STEP = CFG.simulation.step_s
@@ -89,9 +94,27 @@ def test_yesterday_past_a_day_goes_back_whole_days_to_the_past(exo):
     # steps 300..443 come from the day before (156..299); 444..499 from two days before,
     # since one day before (300..355) is not measured yet
     assert np.array_equal(fc.pv_wh, np.concatenate([exo.pv_wh[156:300], exo.pv_wh[156:212]]))
-    # the thermometer reads step 300 now, so step 444 takes it; 445..499 two days back
-    t = exo.t_house_c
-    assert np.array_equal(fc.t_house_c, np.concatenate([t[156:300], [t[300]], t[157:212]]))
+
+
+def test_persisted_readings_go_back_whole_days_from_the_last_one_measured(exo):
+    t = exo.weather["temp_air"].to_numpy()
+    # measured up to 299 (the outdoor readings at the start of step 300): as the PV above
+    assert np.array_equal(persisted(t, 300, 200, DAY, latest=299),
+                          np.concatenate([t[156:300], t[156:212]]))
+    # measured up to 300: step 444 takes the reading of 300; 445..499 two days back
+    assert np.array_equal(persisted(t, 300, 200, DAY, latest=300),
+                          np.concatenate([t[156:300], [t[300]], t[157:212]]))
+    # no day before yet (step 50): the last reading held until tomorrow's 00:00, then today
+    assert np.array_equal(persisted(t, 50, H, DAY, latest=49),
+                          np.concatenate([np.full(DAY - 50, t[49]), t[:50]]))
+    with pytest.raises(ValueError, match="nothing measured"):
+        persisted(t, 0, H, DAY, latest=-1)
+
+
+def test_pv_sky_index_by_hand():
+    pv = np.array([50.0, 130.0, -1.0, 5.0, 0.5, np.nan, 0.0])
+    clear = np.array([100.0, 100.0, 100.0, 0.0, 0.9, 100.0, 1.0])
+    assert np.array_equal(pv_sky_index(pv, clear), [0.5, 1.2, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
 @pytest.mark.parametrize("mode", ["yesterday", "yesterday_scaled"])
@@ -148,14 +171,68 @@ def _measured_forecasters(exo):
     return [persistence(exo, m) for m in MODES] + [ClearSkyForecaster(exo, H, STEP)]
 
 
-def test_indoor_temperature_is_yesterdays_reading_else_the_current_one(exo):
+def test_indoor_temperature_now_is_element_0_and_is_held_before_any_outdoor_reading(exo):
     t = exo.t_house_c
     for f in _measured_forecasters(exo):
-        assert np.array_equal(at(f, exo, 200).t_house_c, t[200 - DAY:200])
-        # step 50: yesterday exists only for the steps from tomorrow 00:00 (j = 94) on
-        expected = np.concatenate([np.full(DAY - 50, t[50]), t[:50]])
-        assert np.array_equal(at(f, exo, 50).t_house_c, expected)
+        for k in (1, 50, 200, 431, len(exo.times) - 3):
+            assert at(f, exo, k).t_house_c[0] == t[k], k
         assert np.array_equal(at(f, exo, 0).t_house_c, np.full(H, t[0]))
+
+
+def _true_weather_is_the_forecast_weather(exo, k, dni_index):
+    """``exo`` with a truth whose weather the forecast made at ``k`` predicts exactly: every
+    day's ambient temperature and wind those of the first day, the DNI pvlib's clear-sky
+    DNI times ``dni_index`` (per step of the horizon; 0 elsewhere); the house's states and
+    temperature rerun on it from scratch (``house_states``, with its warm-up)."""
+    n = len(exo.times)
+    weather = exo.weather.copy()
+    for name in ("temp_air", "wind_speed"):
+        weather[name] = np.resize(weather[name].to_numpy()[:DAY], n)
+    dni = np.zeros(n)
+    dni[k:k + H] = exo.dni_clearsky_w_m2[k:k + H] * dni_index
+    weather["dni"] = dni
+    _, x = house_states(weather, exo.house, CFG.site.latitude_deg, CFG.site.longitude_deg)
+    return replace(exo, weather=weather, t_house_c=x[:-1, 1], house_state_c=x[:-1])
+
+
+def test_given_the_true_weather_the_indoor_forecast_is_the_true_temperature(exo):
+    """The house stepped from its state now on a forecast weather that is the truth gives the
+    true indoor temperature: for the clear-sky forecast (its index held at ``k``, 0 where the
+    clear-sky PV is under 1 Wh) and for yesterday's PV (the index per step: yesterday's PV
+    over today's clear sky, clipped to [0, 1.2])."""
+    clear = exo.pv_clearsky_model_wh
+    for k in (200, 2 * DAY + 72):  # day 2 09:20 (sunny), day 3 noon
+        sunny = clear[k:k + H] >= 1.0
+        held = np.where(sunny, held_index_by_hand(exo, k), 0.0)
+        yesterday = np.where(sunny, np.clip(exo.pv_wh[k - DAY:k] / np.where(sunny, clear[k:k + H],
+                                                                             1.0), 0.0, 1.2), 0.0)
+        assert held.max() > 0.5 and yesterday.max() > 0.5
+        for make, index in ((lambda e: ClearSkyForecaster(e, H, STEP), held),
+                            (lambda e: persistence(e, "yesterday"), yesterday)):
+            truth = _true_weather_is_the_forecast_weather(exo, k, index)
+            fc = at(make(truth), truth, k).t_house_c
+            np.testing.assert_allclose(fc, truth.t_house_c[k:k + H], rtol=0, atol=1e-9)
+            assert np.ptp(fc) > 0.3  # the sun and the night do move it
+        # and the true weather of the bundled week is not that: the forecast misses it
+        assert np.abs(at(ClearSkyForecaster(exo, H, STEP), exo, k).t_house_c
+                      - exo.t_house_c[k:k + H]).max() > 0.2
+
+
+def test_a_house_at_rest_in_constant_weather_stays_at_rest(exo):
+    """No sun, 25 degC and 2 m/s every step, the house at its steady state: the forecast is
+    that state's indoor temperature all horizon, t_am + C1 Q_int / (sum of conductances to
+    the outside) (worked out by hand in test_house)."""
+    p, n = CFG.house, len(exo.times)
+    weather = exo.weather.assign(temp_air=25.0, wind_speed=2.0, dni=0.0)
+    _, x = house_states(weather, exo.house, CFG.site.latitude_deg, CFG.site.longitude_deg)
+    calm = replace(exo, weather=weather, house_state_c=x[:-1], t_house_c=x[:-1, 1],
+                   dni_clearsky_w_m2=np.zeros(n))
+    g = 1 / p.r_window_c_per_w + 1 / p.r_wall_c_per_w + 1 / (p.r_attic_c_per_w
+                                                             + p.r_roof_c_per_w)
+    t_rest = 25.0 + p.c1_internal * 625.0 / g
+    for f in _measured_forecasters(calm):
+        for k in (0, 1, 300):
+            np.testing.assert_allclose(at(f, calm, k).t_house_c, t_rest, rtol=1e-10)
 
 
 @pytest.mark.parametrize("make", [
@@ -175,13 +252,24 @@ def test_schedule_bound_time_and_length(exo, make):
         assert (np.nan_to_num(fc.pv_wh) >= 0).all()
 
 
+def _future_changed(exo, k, rng):
+    """``exo`` with everything a house cannot know at the start of step ``k`` redrawn: the
+    PV from ``k`` on, every weather column from ``k`` on, the house's temperature and state
+    after ``k``."""
+    pv, t, x = exo.pv_wh.copy(), exo.t_house_c.copy(), exo.house_state_c.copy()
+    pv[k:] = rng.uniform(0, 300, len(pv) - k)
+    t[k + 1:] = rng.uniform(0, 50, len(t) - k - 1)
+    x[k + 1:] = rng.uniform(0, 50, x[k + 1:].shape)
+    weather = exo.weather.copy()
+    for name in weather.columns:
+        weather.iloc[k:, weather.columns.get_loc(name)] = rng.uniform(0, 900, len(t) - k)
+    return replace(exo, pv_wh=pv, t_house_c=t, house_state_c=x, weather=weather)
+
+
 def test_no_look_at_the_future(exo):
     rng = np.random.default_rng(1)
-    for k in (80, 216, 300, 400):  # day 1 and day 2 afternoons, day 3 night, day 3 noon
-        pv, t = exo.pv_wh.copy(), exo.t_house_c.copy()
-        pv[k:] = rng.uniform(0, 300, len(pv) - k)
-        t[k + 1:] = rng.uniform(0, 50, len(t) - k - 1)
-        future = replace(exo, pv_wh=pv, t_house_c=t)
+    for k in (1, 80, 216, 300, 400):  # day 1 and day 2 afternoons, day 3 night, day 3 noon
+        future = _future_changed(exo, k, rng)
         for f, g in zip(_measured_forecasters(exo), _measured_forecasters(future),
                         strict=True):
             a, b = at(f, exo, k), at(g, future, k)
@@ -195,6 +283,29 @@ def test_no_look_at_the_future(exo):
     for f, g in zip(_measured_forecasters(exo), _measured_forecasters(replace(exo, pv_wh=pv)),
                     strict=True):
         assert not np.array_equal(at(f, exo, k).pv_wh, at(g, exo, k).pv_wh)
+
+
+@pytest.mark.parametrize("change", ["state_now", "temp_air", "wind_speed", "clear_sky"])
+def test_the_indoor_forecast_reads_the_state_now_yesterdays_weather_and_the_clear_sky(
+        exo, change):
+    """What the indoor forecast at ``k`` may read does count: the house's state at ``k``,
+    the outdoor readings of the day before, the clear-sky DNI of the horizon."""
+    k = 2 * DAY + 72
+    x, weather = exo.house_state_c.copy(), exo.weather.copy()
+    dni = exo.dni_clearsky_w_m2.copy()
+    if change == "state_now":
+        x[k, 3] += 2.0  # the internal mass, which the thermometer does not read
+        changed = replace(exo, house_state_c=x)
+    elif change == "clear_sky":
+        dni[k + 10] += 300.0
+        changed = replace(exo, dni_clearsky_w_m2=dni)
+    else:
+        weather.iloc[k - DAY + 10, weather.columns.get_loc(change)] += 5.0
+        changed = replace(exo, weather=weather)
+    for f, g in zip(_measured_forecasters(exo), _measured_forecasters(changed), strict=True):
+        a, b = at(f, exo, k).t_house_c, at(g, changed, k).t_house_c
+        assert a[0] == b[0]  # the reading now is the reading now
+        assert not np.array_equal(a, b), change
 
 
 def test_forecasts_go_by_time_not_by_the_observations_index(exo):

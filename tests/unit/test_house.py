@@ -12,14 +12,21 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from resilient_hems.config import HouseConfig, SiteConfig
+from resilient_hems.config import HouseConfig, ScenarioConfig, SiteConfig
+from resilient_hems.exogenous import build_exogenous
 from resilient_hems.models.house import (
     INPUT_NAMES,
     STATE_NAMES,
+    HouseModel,
+    IndoorResponse,
     continuous_matrices,
     discretise,
+    house_geometry,
     house_inputs,
+    house_states,
+    indoor_from_state,
     indoor_temperature,
+    inputs_from_weather,
     simulate,
     steady_state,
 )
@@ -192,3 +199,134 @@ def test_missing_column_rejected() -> None:
     w = _weather("2017-09-11", 1, dni=0.0).drop(columns="dni")
     with pytest.raises(ValueError, match="dni"):
         house_inputs(w, HouseConfig(), 29.65, -82.32, 600)
+
+
+# --- step by step from a state -----------------------------------------------------------
+
+
+def _reference_house_inputs(weather, p, latitude_deg, longitude_deg, step_s):
+    """``house_inputs`` as it was before the geometry was split from the weather (a copy of
+    its formula, operation for operation): the reference the split must equal bit for bit."""
+    times = weather.index + pd.Timedelta(seconds=step_s / 2)
+    sun = pvlib.solarposition.get_solarposition(times, latitude_deg, longitude_deg)
+    zen = sun["apparent_zenith"].to_numpy()
+    up = zen < 90.0
+    cos_facade = np.stack(
+        [np.cos(np.radians(pvlib.irradiance.aoi(90.0, az, zen, sun["azimuth"].to_numpy())))
+         for az in (180.0, 90.0, 270.0, 0.0)], axis=1)
+    cos_facade = np.where(up[:, None], np.clip(cos_facade, 0.0, None), 0.0)
+    dni = np.clip(weather["dni"].to_numpy(dtype=float), 0.0, None)
+    t_am = weather["temp_air"].to_numpy(dtype=float)
+    h_c = 11.4 + 5.7 * weather["wind_speed"].to_numpy(dtype=float)
+    f_w = cos_facade.mean(axis=1)
+    f_r = np.where(up, np.clip(np.cos(np.radians(zen)), 0.0, None), 0.0)
+    u = np.zeros((len(weather), 6))
+    u[:, 0] = t_am
+    u[:, 1] = t_am + p.absorptance * f_w * dni / h_c
+    u[:, 2] = t_am + p.absorptance * f_r * dni / h_c
+    u[:, 3] = p.n_people * p.gain_per_person_w + p.appliance_gain_w
+    u[:, 4] = dni * p.shgc * p.window_area_m2 * cos_facade.sum(axis=1)
+    return u
+
+
+def _reference_indoor_temperature(weather, p, latitude_deg, longitude_deg, step_s):
+    """``indoor_temperature`` as it was (steady state of the first day, warm-up, run)."""
+    u = _reference_house_inputs(weather, p, latitude_deg, longitude_deg, step_s)
+    a, b = continuous_matrices(p)
+    ad, bd = discretise(a, b, step_s)
+    first_day = u[:round(86400 / step_s)]
+    x0 = steady_state(a, b, first_day.mean(axis=0))
+    n_warm = p.warmup_days * round(86400 / step_s)
+    if n_warm:
+        x0 = simulate(ad, bd, x0, np.resize(first_day, (n_warm, 6)))[-1]
+    return simulate(ad, bd, x0, u)[:-1, 1]
+
+
+OTHER = HouseConfig(absorptance=0.6, shgc=0.5, window_area_m2=4.0, infiltration_w_per_c=30.0,
+                    warmup_days=2)
+
+
+@pytest.mark.parametrize("p", [HouseConfig(), OTHER])
+def test_split_inputs_and_indoor_temperature_are_bit_identical_to_the_batch_formula(
+        irma: pd.DataFrame, p: HouseConfig) -> None:
+    args = (p, SITE.latitude_deg, SITE.longitude_deg, 600)
+    want = _reference_house_inputs(irma, *args)
+    assert np.array_equal(house_inputs(irma, *args), want)
+    # any slice of the steps from the run's geometry: the same rows, bit for bit
+    geometry = house_geometry(irma.index, SITE.latitude_deg, SITE.longitude_deg, 600)
+    part = slice(300, 450)
+    got = inputs_from_weather(geometry[part], p, irma["dni"].to_numpy()[part],
+                              irma["temp_air"].to_numpy()[part],
+                              irma["wind_speed"].to_numpy()[part])
+    assert np.array_equal(got, want[part])
+    assert np.array_equal(indoor_temperature(irma, *args),
+                          _reference_indoor_temperature(irma, *args))
+
+
+def test_house_states_and_stepping_from_a_state_reproduce_the_batch_run(irma) -> None:
+    p, model = HouseConfig(), HouseModel.of(HouseConfig(), 600)
+    assert np.array_equal(model.ad, discretise(*continuous_matrices(p), 600.0)[0])
+    u, x = house_states(irma, model, SITE.latitude_deg, SITE.longitude_deg)
+    t_in = indoor_temperature(irma, p, SITE.latitude_deg, SITE.longitude_deg, 600)
+    assert u.shape == (len(irma), 6) and x.shape == (len(irma) + 1, 4)
+    assert np.array_equal(x[:-1, 1], t_in)
+    response = IndoorResponse.of(model)
+    for k in (0, 37, 500, len(irma) - 144, len(irma) - 20):
+        n = min(144, len(irma) - k)
+        stepped = indoor_from_state(model, x[k], u[k:k + n])
+        assert stepped[0] == t_in[k]
+        assert_allclose(stepped, t_in[k:k + n], rtol=0, atol=1e-9)
+        assert_allclose(response(x[k], u[k:k + n]), t_in[k:k + n], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("block", [1, 7, 72])
+def test_indoor_response_is_the_recursion_from_any_state(block: int) -> None:
+    rng = np.random.default_rng(3)
+    model = HouseModel.of(HAND, 600)
+    response = IndoorResponse.of(model, block)
+    for n in (1, 2, block - 1, block, block + 1, 3 * block + 5, 300):
+        if n < 1:
+            continue
+        x0 = rng.uniform(10, 40, 4)
+        u = np.column_stack([rng.uniform(20, 35, n), rng.uniform(20, 60, n),
+                             rng.uniform(20, 80, n), rng.uniform(0, 800, n),
+                             rng.uniform(0, 2000, n), np.zeros(n)])
+        by_hand = [x0[1]]  # the state stepped one step at a time with Ad and Bd
+        x = x0
+        for i in range(n - 1):
+            x = model.ad @ x + model.bd @ u[i]
+            by_hand.append(x[1])
+        assert_allclose(indoor_from_state(model, x0, u), by_hand, rtol=1e-13)
+        got = response(x0, u)
+        assert got[0] == x0[1]  # element 0: the indoor air temperature of the state now
+        assert_allclose(got, by_hand, rtol=0, atol=1e-9)
+
+
+def test_constant_inputs_from_the_steady_state_stay_there() -> None:
+    u = np.array([31.0, 45.0, 60.0, 625.0, 800.0, 0.0])
+    model = HouseModel.of(HAND, 600)
+    x_ss = _hand_steady_state(HAND, u)  # worked out from the heat balances, not the model
+    inputs = np.tile(u, (300, 1))
+    assert_allclose(indoor_from_state(model, x_ss, inputs), x_ss[1], rtol=1e-11)
+    assert_allclose(IndoorResponse.of(model)(x_ss, inputs), x_ss[1], rtol=1e-11)
+
+
+def test_exogenous_holds_the_states_geometry_and_clear_sky_of_its_run() -> None:
+    cfg = ScenarioConfig().updated(simulation={"days": 1})
+    exo = build_exogenous(cfg)
+    site, step = cfg.site, cfg.simulation.step_s
+    n = len(exo.times)
+    assert exo.house_state_c.shape == (n, 4) and len(exo.house_geometry) == n
+    assert np.array_equal(exo.house_state_c[:, 1], exo.t_house_c)
+    assert np.array_equal(exo.t_house_c, indoor_temperature(
+        exo.weather, cfg.house, site.latitude_deg, site.longitude_deg, step))
+    model = HouseModel.of(cfg.house, step)
+    assert exo.house.p == cfg.house and exo.house.step_s == step
+    assert np.array_equal(exo.house.ad, model.ad) and np.array_equal(exo.house.bd, model.bd)
+    geometry = house_geometry(exo.times, site.latitude_deg, site.longitude_deg, step)
+    for name in ("f_w", "f_r", "aperture"):
+        assert np.array_equal(getattr(exo.house_geometry, name), getattr(geometry, name))
+    sky = pvlib.location.Location(site.latitude_deg, site.longitude_deg, altitude=site.altitude_m
+                                  ).get_clearsky(exo.times + pd.Timedelta(seconds=step / 2))
+    assert_allclose(exo.dni_clearsky_w_m2, sky["dni"].to_numpy(), rtol=1e-12)
+    assert exo.dni_clearsky_w_m2.max() > 700 and exo.dni_clearsky_w_m2.min() == 0

@@ -27,7 +27,7 @@ from resilient_hems.models.fridge import next_temperature_c
 from resilient_hems.sim.loop import SimClock, run_loop
 from resilient_hems.sim.plant import PlantStep, SimulatedPlant, plant_params, plant_step
 from resilient_hems.sim.record import Col, FrameSink, ParquetSink, check_schema
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 from resilient_hems.weather import WeatherPadding
 
 DAY = ScenarioConfig().updated(simulation={"days": 1.0})
@@ -133,7 +133,7 @@ def test_parquet_sink_keeps_finished_parts_and_reads_back_the_frame(exo, tmp_pat
 
 
 def test_metrics_need_the_whole_schema(exo):
-    ts = run_scenario(resolve(DAY, "baseline"), exogenous=exo).timeseries
+    ts = run_scenario(resolve_scenario(DAY, "baseline"), exogenous=exo).timeseries
     with pytest.raises(ValueError, match="plant_fridge_on"):
         run_metrics(ts.drop(columns=["plant_fridge_on"]), 600, 0.0, 4.0)
 
@@ -150,19 +150,19 @@ def test_the_schema_is_checked_once_a_run(exo, monkeypatch):
 
     monkeypatch.setattr(metrics_module, "check_schema", counting)
     monkeypatch.setattr(loop_module, "check_schema", counting, raising=False)
-    run_scenario(resolve(DAY, "baseline"), exogenous=exo)
+    run_scenario(resolve_scenario(DAY, "baseline"), exogenous=exo)
     assert calls == [144]
 
 
 def test_the_record_says_whether_the_fridge_could_have_had_power(exo):
-    ts = run_scenario(resolve(DAY, "baseline"), exogenous=exo).timeseries
+    ts = run_scenario(resolve_scenario(DAY, "baseline"), exogenous=exo).timeseries
     available = ts[Col.PLANT_FRIDGE_POWER_AVAILABLE.value]
     assert str(available.dtype) == "int64" and set(available.unique()) <= {0, 1}
     assert (ts[Col.PLANT_FRIDGE_ON.value] <= available).all()
 
 
 def test_run_scenario_is_a_pure_function_of_its_inputs(exo):
-    run = resolve(DAY, "baseline")
+    run = resolve_scenario(DAY, "baseline")
     a, b = run_scenario(run), run_scenario(run, exogenous=exo)
     pd.testing.assert_frame_equal(a.timeseries, b.timeseries)
     assert a.metrics == b.metrics
@@ -175,7 +175,7 @@ def test_a_december_start_runs_on_the_bundled_year_at_10_min():
         simulation={"start": "2017-12-31T00:00:00-05:00", "days": 1.0})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = run_scenario(resolve(cfg, "mpc"))
+        result = run_scenario(resolve_scenario(cfg, "mpc"))
     padding = [w for w in caught if issubclass(w.category, WeatherPadding)]
     assert len(padding) == 1 and "one year earlier" in str(padding[0].message)
     ts = result.timeseries
@@ -197,9 +197,9 @@ def test_every_variant_builds_through_the_one_factory():
 
 
 def test_a_variants_overrides_are_applied_once_per_run(monkeypatch, exo):
-    """``resolve`` is the one place: a run of ``hems reproduce`` (its stored-run key, the
-    closed loop, the controller) applied the overrides three times before (issue 18,
-    item 15)."""
+    """``resolve`` (through ``resolve_scenario``) is the one place: a run of ``hems
+    reproduce`` (its stored-run key, the closed loop, the controller) applied the overrides
+    three times before (issue 18, item 15)."""
     from resilient_hems.studies.reproduce import run_variant
 
     real, applied = ScenarioConfig.updated, []
@@ -210,5 +210,5 @@ def test_a_variants_overrides_are_applied_once_per_run(monkeypatch, exo):
         return real(self, **sections)
 
     monkeypatch.setattr(ScenarioConfig, "updated", counting)
-    run_variant(DAY, "mpc_paper", exo, out=None)
+    run_variant(resolve_scenario(DAY, "mpc_paper"), exo, out=None)
     assert applied == [VARIANTS["mpc_paper"].overrides]

@@ -242,6 +242,25 @@ def test_the_table_counts_shares_tolerance_and_the_worst_window():
     assert (months["1"], months["3"], months["5"], months["6"]) == (1.0, 0.0, None, None)
 
 
+def test_a_window_safe_so_far_or_without_a_verdict_is_not_counted_safe():
+    """Food verdicts err towards unsafe: before, ``astype(bool)`` read a missing verdict
+    (NaN) as safe and a spell still adding up at the window's end ("safe so far") too."""
+    rows = pd.DataFrame([
+        {**_row("2017-01-01T00:00:00-05:00", 0.0), "food_usda_open_at_end": False,
+         "food_cdc_open_at_end": False},
+        {**_row("2017-02-01T00:00:00-05:00", 1.0), "food_usda_open_at_end": True,
+         "food_cdc_open_at_end": False},  # the USDA spell open at the end: safe so far
+        {**_row("2017-03-01T00:00:00-05:00", 0.5, usda=None, cdc=math.nan),
+         "food_usda_open_at_end": False, "food_cdc_open_at_end": False},
+    ])
+    (entry,) = size_table(rows, ["A"], ["baseline"], tolerance_h=0.25)
+    assert entry["food_ok_usda"] == pytest.approx(1 / 3)
+    assert entry["food_ok_cdc"] == pytest.approx(2 / 3)
+    # the worst window (most hours not served) is safe so far by USDA: not safe
+    assert entry["worst"]["start"] == "2017-02-01T00:00:00-05:00"
+    assert (entry["worst"]["food_safe_usda"], entry["worst"]["food_safe_cdc"]) == (False, True)
+
+
 # -- the store -------------------------------------------------------------------------------
 
 def test_parts_of_different_columns_read_back_as_one_table(tmp_path):

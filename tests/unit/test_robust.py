@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
 from resilient_hems.control.robust import PVErrorDerating
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 
 
 def test_a_forecast_twice_the_truth_at_lead_0_is_halved_there_only():
@@ -49,8 +48,8 @@ def test_no_error_seen_means_the_forecast_is_passed_as_it_is():
 
 def test_with_the_perfect_forecast_the_robust_mpc_is_the_mpc():
     cfg = ScenarioConfig().updated(simulation={"days": 1.0})
-    plain = run_scenario(resolve(cfg, "mpc")).timeseries
-    robust = run_scenario(resolve(cfg, "mpc_robust")).timeseries
+    plain = run_scenario(resolve_scenario(cfg, "mpc")).timeseries
+    robust = run_scenario(resolve_scenario(cfg, "mpc_robust")).timeseries
     for col in ("cmd_u_fr", "cmd_u_s", "cmd_charge", "cmd_rate", "t_fr_next_c", "e_bat_next_wh"):
         np.testing.assert_array_equal(plain[col].to_numpy(), robust[col].to_numpy())
 

@@ -12,7 +12,6 @@ import pandas as pd
 import pytest
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
 from resilient_hems.estimate import make_estimator
 from resilient_hems.estimate.sensors import MissingSensors
 from resilient_hems.messages import Command, Forecast, Observation, Served, StateSource
@@ -21,7 +20,7 @@ from resilient_hems.models.fridge import fridge_dynamics
 from resilient_hems.sim.plant import plant_params, plant_step
 from resilient_hems.studies.engine import Engine
 from resilient_hems.studies.reproduction_doc import sensing_table
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 from resilient_hems.studies.sensing import QUICK, RESULTS, TABLE, SensingSpec, run_sensing
 
 DAY = ScenarioConfig().updated(simulation={"days": 1.0})
@@ -55,7 +54,7 @@ def test_door_openings_come_at_the_configured_rate_by_day_only():
 
 def _run(**sections):
     cfg = DAY.updated(**sections)
-    return run_scenario(resolve(cfg, "mpc")).timeseries
+    return run_scenario(resolve_scenario(cfg, "mpc")).timeseries
 
 
 def test_without_a_fridge_sensor_the_estimate_is_the_model_on_the_compressors_history():
@@ -151,5 +150,5 @@ def test_a_gauge_less_battery_starts_from_its_stated_charge_not_from_full():
     t = pd.Timestamp("2017-09-11", tz="-05:00")
     first = make_estimator(cfg).estimate(Observation(0, t, 2.0, float("nan")), fc)
     assert (first.e_bat_wh, first.e_bat_source) == (1500.0, StateSource.OPEN_LOOP)
-    ts = run_scenario(resolve(cfg, "mpc")).timeseries
+    ts = run_scenario(resolve_scenario(cfg, "mpc")).timeseries
     np.testing.assert_allclose(ts["est_e_bat_wh"], ts["e_bat_wh"], rtol=0, atol=1e-6)

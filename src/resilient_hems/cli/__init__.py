@@ -12,12 +12,12 @@ import time
 import tomllib
 from functools import partial
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from resilient_hems.cli import resilience, sizing, study
+from resilient_hems.cli import resilience, sizing, study, survival
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
@@ -27,14 +27,18 @@ from resilient_hems.cli.common import (
     progress_bars,
     user_errors,
 )
-from resilient_hems.config import ScenarioConfig, load_config, parse_config, to_toml
+from resilient_hems.config import ScenarioConfig, load_config, to_toml
 from resilient_hems.control.factory import REPRODUCTION, VARIANTS, variant
 from resilient_hems.results import check_output_file
+
+if TYPE_CHECKING:
+    from resilient_hems.studies.scenario import Sections
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
 app.add_typer(config_app, name="config")
 app.add_typer(resilience.app)
+app.add_typer(survival.app)
 app.add_typer(sizing.app)
 app.add_typer(study.app, name="study")
 
@@ -106,14 +110,18 @@ def parse_inject(text: str) -> dict[str, Any]:
     return out
 
 
-def with_overrides(cfg: ScenarioConfig, inject: str, fill: bool, weather: Path | None):
-    """The scenario with the command line's fault, gap-filling and weather overrides."""
-    data = cfg.model_dump()
-    data["faults"].update(parse_inject(inject))
-    data["weather"]["fill_gaps"] = data["weather"]["fill_gaps"] or fill
+def command_line_layer(inject: str, fill: bool, weather: Path | None
+                       ) -> list[tuple[str, Sections]]:
+    """The command line's fault, gap-filling and weather options as a layer of the
+    scenario (``studies.scenario.resolve_scenario``; none when none is given)."""
+    sections: dict[str, dict[str, Any]] = {}
+    if faults := parse_inject(inject):
+        sections["faults"] = faults
+    if fill:
+        sections["weather"] = {"fill_gaps": True}
     if weather is not None:
-        data["weather"]["path"] = str(weather)
-    return parse_config(data, "the command line")
+        sections.setdefault("weather", {})["path"] = str(weather)
+    return [("the command line", sections)] if sections else []
 
 
 CONTROLLER_HELP = (f"a controller variant: {', '.join(VARIANTS)} (the registry in "
@@ -135,6 +143,7 @@ def simulate(
 ) -> None:
     """Run one scenario with one controller; write its time series and metrics."""
     from resilient_hems.studies.reproduce import reproduce
+    from resilient_hems.studies.scenario import with_options
 
     with user_errors():
         try:
@@ -142,11 +151,11 @@ def simulate(
         except ValueError as err:
             raise UserError(f"--controller: {err}") from None
         loaded = load_config(config)
-        note_overrides(loaded, [controller])
-        cfg = with_overrides(loaded, inject, fill, weather)
+        options = command_line_layer(inject, fill, weather)
+        note_overrides(loaded, [controller], options)
         with progress_bars() as bars:
-            summary = reproduce(cfg, out, (controller,), bars, notes=note)
-        print_table(summary, cfg)
+            summary = reproduce(loaded, out, (controller,), bars, notes=note, options=options)
+        print_table(summary, with_options(loaded, options))
         out_console.print(f"wrote {out}/")
 
 

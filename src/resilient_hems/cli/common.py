@@ -8,16 +8,19 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from resilient_hems.config import ConfigError, ScenarioConfig
+
+if TYPE_CHECKING:
+    from resilient_hems.studies.scenario import Sections
 
 PIPE_WIDTH = 10_000
 """Columns of standard output when it is not a terminal: a pipe or a log would get 80 by
@@ -80,8 +83,24 @@ RetryOpt = Annotated[bool, typer.Option(
 
 
 def controller_names(text: str) -> tuple[str, ...]:
-    """``--controllers``' comma list, each name once, in order."""
-    return tuple(dict.fromkeys(c.strip() for c in text.split(",") if c.strip()))
+    """``--controllers``' comma list, each name once, in order; a :class:`UserError` naming
+    the unknown ones (or their absence) and the registered variants."""
+    from resilient_hems.control.factory import VARIANTS
+
+    names = tuple(dict.fromkeys(c.strip() for c in text.split(",") if c.strip()))
+    bad = [c for c in names if c not in VARIANTS]
+    if bad or not names:
+        raise UserError(f"--controllers {text!r}: unknown {', '.join(bad) or '(none)'}; "
+                        f"choose from {', '.join(VARIANTS)}")
+    return names
+
+
+def target_controller(controller: str, names: Sequence[str]) -> None:
+    """A :class:`UserError` unless ``--controller`` (whose cheapest size a target asks
+    for) is one of the study's ``--controllers``."""
+    if controller not in names:
+        raise UserError(f"--controller {controller!r} is not among --controllers "
+                        f"({', '.join(names)})")
 
 
 def note(text: str) -> None:
@@ -89,14 +108,17 @@ def note(text: str) -> None:
     err_console.print(f"[bold]note:[/] {text}", highlight=False)
 
 
-def note_overrides(cfg: ScenarioConfig, kinds: Iterable[str]) -> None:
-    """A note for each value of the user's ``[controller]`` that a variant replaces
-    (``control.factory.overridden_settings``); ``cfg`` as read from its file."""
-    from resilient_hems.control.factory import overridden_settings
+def note_overrides(cfg: ScenarioConfig, kinds: Iterable[str],
+                   options: Sequence[tuple[str, Sections]] = ()) -> None:
+    """A note for each value of the user's configuration that a variant of ``kinds`` or
+    ``options`` (the command line's layers) replaces (``studies.scenario.Scenario.
+    replaced``, each line once); ``cfg`` as read from its file."""
+    from resilient_hems.studies.scenario import resolve_scenario
 
-    for kind in dict.fromkeys(kinds):
-        for line in overridden_settings(cfg, kind):
-            note(line)
+    lines = (line for kind in kinds
+             for line in resolve_scenario(cfg, kind, options=options).replaced())
+    for line in dict.fromkeys(lines):
+        note(line)
 
 
 def log_progress(name: str, every_s: float = 30.0) -> Callable[[int, int], None]:

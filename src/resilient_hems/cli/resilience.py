@@ -44,6 +44,7 @@ from resilient_hems.cli.common import (
     note,
     note_overrides,
     out_console,
+    target_controller,
     user_errors,
 )
 from resilient_hems.config import load_config
@@ -259,7 +260,6 @@ def resilience(
     The share of windows each size rides through, and the cheapest size meeting a target.
     Interrupted (SIGINT, SIGTERM), it keeps what is done and exits with 130 or 143; rerun
     the same command to resume."""
-    from resilient_hems.control.factory import VARIANTS
     from resilient_hems.studies.resilience import (
         Engine,
         ResilienceSpec,
@@ -269,19 +269,13 @@ def resilience(
 
     with user_errors(out):
         names = controller_names(controllers)
-        bad = [c for c in names if c not in VARIANTS]
-        if bad or not names:
-            raise UserError(f"--controllers {controllers!r}: unknown {', '.join(bad) or '(none)'}"
-                            f"; choose from {', '.join(VARIANTS)}")
         target = None
         if cheapest is not None:
             try:
                 target = parse_target(cheapest)
             except TargetError as err:
                 raise UserError(f"--cheapest: {err}") from None
-            if controller not in names:
-                raise UserError(f"--controller {controller!r} is not among --controllers "
-                                f"({', '.join(names)})")
+            target_controller(controller, names)
         grid = parse_sizes(sizes, panels, strings)
         base = load_config(config)
         note_overrides(base, names)

@@ -87,14 +87,14 @@ def forecast_error(
     ] = "baseline,mpc,mpc_robust",
     every_days: Annotated[int | None, typer.Option(
         min=1, max=365, help="days between the year's 7-day windows (default: the study's, "
-                             "every 28th day)")] = None,
+                             "every 56th day)")] = None,
     config: ConfigOpt = None,
 ) -> None:
     """Sensitivity to forecast errors: perfect, persistence, clear-sky and noisy forecasts.
 
     The noisy PV forecast at 0-50 % error (5 seeds), persistence and clear sky, with the
     baseline, the MPC and its robust option, on the Irma week and 7-day windows from every
-    28th day of the year, on Dask.
+    56th day of the year, on Dask.
     Interrupted (SIGINT, SIGTERM), it keeps what is done and exits with 130 or 143; rerun
     the same command to resume."""
     from resilient_hems.studies.engine import Engine

@@ -15,7 +15,6 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.config_fields import toml_value
 from resilient_hems.control.baseline import BaselineController
 from resilient_hems.control.mpc.controller import MPCController, Solve
 from resilient_hems.control.mpc.dp import DPGrid, WarmDP, solve_dp
@@ -71,8 +70,8 @@ def variant(kind: str) -> Variant:
 class VariantRun:
     """A scenario as one controller variant runs it: the variant, and the scenario with the
     variant's ``[controller]`` overrides applied. :func:`resolve` makes one, the only place
-    the overrides are applied; what builds a controller, runs a scenario or keys a stored
-    run takes it as it is."""
+    the overrides are applied (a scenario's whole resolution, of which this is one layer, is
+    ``studies.scenario.resolve_scenario``'s); what builds a controller takes it as it is."""
 
     variant: Variant
     config: ScenarioConfig
@@ -87,17 +86,6 @@ def resolve(cfg: ScenarioConfig, kind: str) -> VariantRun:
     that is not registered."""
     v = variant(kind)
     return VariantRun(v, cfg.updated(controller=v.overrides) if v.overrides else cfg)
-
-
-def overridden_settings(cfg: ScenarioConfig, kind: str) -> list[str]:
-    """One line for each ``[controller]`` value the user's configuration sets that variant
-    ``kind`` replaces. Only a configuration as read (``config.load_config``) remembers which
-    fields its file gave; one rebuilt since says none."""
-    given = cfg.controller.model_fields_set
-    return [f"controller {kind} sets controller.{name} = {toml_value(value)} over the "
-            f"configuration's {toml_value(getattr(cfg.controller, name))}"
-            for name, value in variant(kind).overrides.items()
-            if name in given and getattr(cfg.controller, name) != value]
 
 
 def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Supervisor:

@@ -61,16 +61,18 @@ from typing import TYPE_CHECKING, Any, Protocol
 import pandas as pd
 import pyarrow as pa
 
-from resilient_hems.config import ScenarioConfig
+from resilient_hems.config import ScenarioConfig, to_toml
 from resilient_hems.control.factory import VARIANTS
 from resilient_hems.interrupts import raise_if_pending
-from resilient_hems.results import prepare_output_dir
+from resilient_hems.results import prepare_output_dir, write_atomic
 from resilient_hems.studies.store import ROW_TYPES, TaskStore, one_line, read_rows
 from resilient_hems.studies.workers import die_with_parent
 from resilient_hems.weather import WeatherPadding
 
 if TYPE_CHECKING:
     from distributed import Client
+
+    from resilient_hems.studies.scenario import Scenario
 
 Progress = Callable[[int, int], None]
 """Called with (tasks done, tasks in the study), skipped ones included."""
@@ -146,20 +148,32 @@ def check_variants(names: Sequence[str]) -> None:
 
 class VariantRunTask:
     """What the studies' tasks share, one scenario run by one controller variant: the
-    attributes ``config`` (None: the scenario could not be built) and ``controller`` (a
-    variant's name) make a task runnable and set its priority."""
+    attributes ``scenario`` (``studies.scenario.Scenario``; None: the layers did not make a
+    valid scenario) and ``controller`` (a variant's name) make a task runnable, set its
+    priority and give the row its ``scenario_layers`` (the resolution after the study's
+    base, whose TOML is the folder's ``config.toml``)."""
 
-    config: ScenarioConfig | None
+    scenario: Scenario | None
     controller: str
 
     @property
     def runnable(self) -> bool:
-        return self.config is not None
+        return self.scenario is not None
+
+    @property
+    def config(self) -> ScenarioConfig | None:
+        """The resolved scenario's configuration (None: not valid)."""
+        return None if self.scenario is None else self.scenario.config
 
     @property
     def priority(self) -> int:
         """The MPC's runs first: long tasks early keep both workers busy to the end."""
         return 0 if VARIANTS[self.controller].kind == "baseline" else 1
+
+    def provenance(self) -> dict[str, str]:
+        """The row's ``scenario_layers``: what each layer after the base set (empty for a
+        task whose scenario is not valid: its error says why)."""
+        return {"scenario_layers": "" if self.scenario is None else self.scenario.layers_json()}
 
 
 RunTask = Callable[[Any, Any], dict[str, Any]]
@@ -169,10 +183,13 @@ RunTask = Callable[[Any, Any], dict[str, Any]]
 @dataclass(frozen=True)
 class Plan:
     """A study's tasks, in order, and what every task is given besides itself (``shared``:
-    the weather), scattered once to each worker."""
+    the weather), scattered once to each worker; ``base``, the scenario every task's
+    layers apply on top of (the defaults and the user's TOML), is written as the folder's
+    ``config.toml``."""
 
     tasks: Sequence[Any]
     shared: Any
+    base: ScenarioConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -523,6 +540,8 @@ class TaskRunner:
             with TaskStore(self.store, engine.batch, engine.flush_s, self.notes,
                            column_types=self.column_types) as store:
                 made = plan()
+                if made.base is not None:
+                    write_atomic(self.out / "config.toml", to_toml(made.base))
                 tasks = made.tasks
                 self.keys = {t.key for t in tasks}
                 done = done_keys(store.read(), engine.retry_errors)

@@ -38,10 +38,13 @@ The grid
     * ``irma``: the scenario's own period on its own weather, by default the Irma week (the
       bundled Irma file, 2017-09-11, 7 days). With ``--config`` it is whatever period and
       weather that scenario names; the label stays ``irma``.
-    * ``year``: 7-day windows from local midnight of every 28th day of the bundled year (1
-      January, 29 January, ..., 31 December: 14 windows, ``resilience.window_starts``; the
-      last runs into the data's padding, ``weather_padded``), on the year's weather
-      (``resilience.study_base``).
+    * ``year``: 7-day windows from local midnight of every 56th day of the bundled year (1
+      January, 26 February, 23 April, 18 June, 13 August, 8 October, 3 December: 7 windows,
+      one every 8 weeks through the seasons, the last the year's worst for every size,
+      ``resilience.window_starts``), on the year's weather (``resilience.year_weather``).
+      The default grid is then 576 runs, about 50 min on 2 cores; ``--every-days 28``
+      doubles the sample (14 windows, the last running into the data's padding,
+      ``weather_padded``).
 
     Each weather is read once, put on the simulation step, digested into the keys of its
     tasks, and the two are scattered together to every worker (the Irma file is 8 days,
@@ -123,7 +126,6 @@ import pandas as pd
 import pyarrow as pa
 
 from resilient_hems.config import ConfigError, ForecastKind, ScenarioConfig, to_toml
-from resilient_hems.control.factory import resolve
 from resilient_hems.exogenous import Exogenous, build_exogenous
 from resilient_hems.results import write_json
 from resilient_hems.sim.record import Col
@@ -143,9 +145,12 @@ from resilient_hems.studies.resilience import (
     study_base,
     task_key,
     weather_sha256,
+    window_layer,
     window_starts,
+    year_weather,
 )
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.resilience_results import FOOD, safe_verdicts, unknown_verdicts
+from resilient_hems.studies.scenario import Scenario, Sections, run_scenario, scenario_or_error
 from resilient_hems.studies.store import study_row_types
 
 STORE = "forecast_error.parquet"
@@ -157,8 +162,8 @@ NOISY_LEVELS: tuple[float, ...] = (0.0, 10.0, 20.0, 30.0, 50.0)
 SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 """``[forecast] seed`` of the noisy runs with an error."""
 
-YEAR_EVERY_DAYS = 28
-"""Days between the starts of the year's windows [d]."""
+YEAR_EVERY_DAYS = 56
+"""Days between the starts of the year's windows [d] (module docstring: 7 windows)."""
 
 LEAD_H = 24
 """Lead of the forecast whose error is measured [h] (``sim.record.FORECAST_LEADS_H``)."""
@@ -170,8 +175,6 @@ METRICS: tuple[str, ...] = (
 )
 """The run metrics summarised (``metrics.run_metrics``)."""
 
-FOOD: tuple[str, ...] = ("food_safe_usda", "food_safe_cdc")
-"""The food verdicts summarised as shares (True, False or None: unknown)."""
 
 MEASURED = "pv_error_measured_pct"
 
@@ -287,7 +290,7 @@ class ForecastErrorSpec:
 
 @dataclass(frozen=True)
 class ForecastTask(VariantRunTask):
-    """One run: a forecaster configuration with one controller on one window. ``config``
+    """One run: a forecaster configuration with one controller on one window. ``scenario``
     is the scenario it runs, or None when it could not be built (``invalid`` says why)."""
 
     key: str
@@ -297,7 +300,7 @@ class ForecastTask(VariantRunTask):
     start: str  # ISO 8601 with UTC offset, first step
     end: str  # ISO 8601, the end of the last step
     days: float  # [d]
-    config: ScenarioConfig | None
+    scenario: Scenario | None
     invalid: str = ""
 
     def meta(self) -> dict[str, Any]:
@@ -306,7 +309,7 @@ class ForecastTask(VariantRunTask):
             "error_pct": float(self.forecaster.error_pct), "seed": int(self.forecaster.seed),
             "window": self.window, "window_start": self.start, "window_end": self.end,
             "days": float(self.days), "controller": self.controller,
-            "package_version": PACKAGE_VERSION,
+            "package_version": PACKAGE_VERSION, **self.provenance(),
         }
 
 
@@ -323,14 +326,18 @@ class ForecastErrorResult:
 
 
 def study_windows(spec: ForecastErrorSpec, weathers: Mapping[str, pd.DataFrame]
-                  ) -> list[tuple[str, ScenarioConfig, pd.Timestamp, float]]:
-    """(window, base scenario, start, days) of every window of the study, Irma first."""
+                  ) -> list[tuple[str, list[tuple[str, Sections]], pd.Timestamp, float]]:
+    """(window, its layers on ``spec.base``, start, days) of every window of the study,
+    Irma first: a year window runs on the year's weather (``resilience.study_base``) unless
+    the scenario names its own file."""
     irma = spec.base
-    windows = [("irma", irma, pd.Timestamp(irma.simulation.start),
-                float(spec.irma_days or irma.simulation.days))]
+    start = pd.Timestamp(irma.simulation.start)
+    days = float(spec.irma_days or irma.simulation.days)
+    windows = [("irma", [window_layer(start, days)], start, days)]
     if spec.year_every_days is not None:
-        year = study_base(spec.base)
-        windows += [("year", year, start, float(spec.year_days))
+        weather = year_weather(irma)
+        windows += [("year", [*weather, window_layer(start, spec.year_days)], start,
+                     float(spec.year_days))
                     for start in window_starts(weathers["year"], spec.year_every_days)]
     return windows
 
@@ -362,28 +369,24 @@ def load_weathers(spec: ForecastErrorSpec) -> dict[str, pd.DataFrame]:
 def make_tasks(spec: ForecastErrorSpec, weathers: Mapping[str, pd.DataFrame],
                digests: Mapping[str, str]) -> list[ForecastTask]:
     """Every (window, forecaster, controller) of the study, in that order; each scenario is
-    the window's base with its period and the forecaster's ``[forecast]`` values. A
-    scenario that fails validation gives tasks with ``config=None`` (errors, not run)."""
+    ``spec.base`` with the controller, the window's layers and the forecaster's
+    ``[forecast]`` values (``scenario.resolve_scenario``). A task whose layers do not make
+    a valid scenario has ``scenario=None`` (an error, not run)."""
     tasks = []
-    for window, base, start, days in study_windows(spec, weathers):
+    for window, layers, start, days in study_windows(spec, weathers):
         end = (start + pd.Timedelta(days=days)).isoformat()
         for forecaster in spec.forecasters:
-            try:
-                cfg: ScenarioConfig | None = base.updated(
-                    simulation={"start": start.to_pydatetime(), "days": days},
-                    forecast=forecaster.section())
-                invalid = ""
-                toml = to_toml(cfg)
-            except ConfigError as err:
-                cfg, invalid = None, str(err)
-                toml = repr((to_toml(base), forecaster, start.isoformat(), days))
+            options = [*layers, (f"forecaster {forecaster.name}",
+                                 {"forecast": forecaster.section()})]
             for controller in spec.controllers:
+                scenario, invalid = scenario_or_error(spec.base, controller, options=options)
+                toml = (to_toml(scenario.config) if scenario is not None else
+                        repr((to_toml(spec.base), forecaster, start.isoformat(), days)))
                 # the window's kind too: a --config naming the year's file and one of its
                 # windows would otherwise give an Irma and a year task one key
                 key = task_key(f"# window: {window}\n{toml}", controller, digests[window])
-                tasks.append(ForecastTask(key,
-                                          forecaster, controller, window, start.isoformat(),
-                                          end, days, cfg, invalid))
+                tasks.append(ForecastTask(key, forecaster, controller, window,
+                                          start.isoformat(), end, days, scenario, invalid))
     return tasks
 
 
@@ -423,11 +426,11 @@ def run_forecast_task(task: ForecastTask, weathers: Mapping[str, pd.DataFrame]
     labels, the run's flat metrics and its measured PV forecast error, or the error."""
 
     def compute() -> dict[str, Any]:
-        if task.config is None:
+        if task.scenario is None:
             raise ConfigError(task.invalid)
-        cfg = task.config
+        cfg = task.scenario.config
         exo = build_exogenous(cfg, weathers[task.window])
-        result = run_scenario(resolve(cfg, task.controller), exogenous=exo)
+        result = run_scenario(task.scenario, exogenous=exo)
         return {**result.metrics,
                 **measured_pv_error(result.timeseries, exo, cfg.simulation.step_s)}
 
@@ -455,7 +458,7 @@ def run_forecast_error(
     def plan() -> Plan:
         weathers = load_weathers(spec)
         digests = {name: weather_sha256(w) for name, w in weathers.items()}
-        return Plan(make_tasks(spec, weathers, digests), weathers)
+        return Plan(make_tasks(spec, weathers, digests), weathers, spec.base)
 
     with runner.interruptible():
         done = runner.run(plan, progress)
@@ -484,7 +487,8 @@ def _study(spec: ForecastErrorSpec, weathers: Mapping[str, pd.DataFrame], rows: 
         "forecasters": [{"forecaster": f.kind, "error_pct": f.error_pct, "seed": f.seed}
                         for f in spec.forecasters],
         "controllers": list(spec.controllers),
-        "windows": [{"window": w, "start": s.isoformat(), "days": d} for w, _, s, d in windows],
+        "windows": [{"window": w, "start": s.isoformat(), "days": d}
+                    for w, _, s, d in windows],
         "weather": {"irma": irma.weather.path or "bundled Irma file",
                     **({"year": study_base(irma).weather.path}
                        if spec.year_every_days is not None else {})},
@@ -511,27 +515,6 @@ def spread_stats(x: pd.Series) -> dict[str, float | None]:
     return {"mean": float(x.mean()), "min": float(x.min()), "max": float(x.max())}
 
 
-def safe_verdicts(rows: pd.DataFrame, col: str) -> pd.Series:
-    """Each run's food verdict ``col`` (``food_safe_usda``, ``food_safe_cdc``) as 1 where
-    it is safe for good and 0 otherwise, over every run of ``rows``: a failed run, a run
-    without the verdict (unknown) and a run whose spell was still adding up at its end
-    (``food_<rule>_open_at_end``: "safe so far", ``report.tables.food_verdict``) count as
-    not safe, so that a share of them never reads safer than the runs are."""
-    ok = rows["status"] == "ok"
-    verdict = rows[col] if col in rows else pd.Series(None, index=rows.index, dtype=object)
-    still_open = rows.get(f"food_{col.removeprefix('food_safe_')}_open_at_end")
-    safe = ok & verdict.notna() & verdict.fillna(False).astype(bool)
-    if still_open is not None:
-        safe &= ~still_open.fillna(True).astype(bool)
-    return safe.astype(float)
-
-
-def unknown_verdicts(rows: pd.DataFrame, col: str) -> int:
-    """Runs of ``rows`` without the verdict ``col`` (failed, or none recorded)."""
-    known = (rows["status"] == "ok") & (rows[col].notna() if col in rows else False)
-    return int(len(rows) - known.sum())
-
-
 def _groups(rows: pd.DataFrame, spec: ForecastErrorSpec
             ) -> list[tuple[str, str, float, str, pd.DataFrame]]:
     out = []
@@ -549,7 +532,7 @@ def summary_table(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str,
     """One entry per (window, forecaster, error_pct, controller) of the rows (see the
     module's doc): counts; mean, min and max of :data:`METRICS` and the measured error
     over the seeds and windows that ran; shares of the runs judged safe for good
-    (:func:`safe_verdicts`), and how many runs have no verdict."""
+    (``resilience_results.safe_verdicts``), and how many runs have no verdict."""
     table = []
     for window, kind, error_pct, controller, g in _groups(rows, spec):
         ok = g[g["status"] == "ok"]
@@ -566,8 +549,8 @@ def summary_table(rows: pd.DataFrame, spec: ForecastErrorSpec) -> list[dict[str,
 def group_stats(g: pd.DataFrame, metrics: Sequence[str]) -> dict[str, Any]:
     """A group of runs' summary: the mean, min and max of each of ``metrics`` over the
     runs that ran (``<metric>_mean``, ...), the same of the runs judged safe for good by
-    each food rule (:func:`safe_verdicts`, over every run) and how many have no verdict
-    (``<rule>_unknown``)."""
+    each food rule (``resilience_results.safe_verdicts``, over every run) and how many have
+    no verdict (``<rule>_unknown``)."""
     ok = g[g["status"] == "ok"]
     out: dict[str, Any] = {}
     for col in metrics:

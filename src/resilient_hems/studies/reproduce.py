@@ -15,14 +15,14 @@ and the same command resumes once there is space.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
-from resilient_hems.control.factory import REPRODUCTION, resolve
+from resilient_hems.control.factory import REPRODUCTION
 from resilient_hems.exogenous import Exogenous, build_exogenous
 from resilient_hems.report.tables import markdown, results_rows
 from resilient_hems.results import (
@@ -37,7 +37,13 @@ from resilient_hems.results import (
     writing,
 )
 from resilient_hems.sim.loop import Progress
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import (
+    Scenario,
+    Sections,
+    resolve_scenario,
+    run_scenario,
+    with_options,
+)
 from resilient_hems.studies.workers import run_parallel
 
 PAPER_TABLE = {
@@ -61,16 +67,14 @@ def is_paper_week(cfg: ScenarioConfig) -> bool:
 
 
 def run_variant(
-    cfg: ScenarioConfig,
-    variant: str,
+    scenario: Scenario,
     exo: Exogenous,
     out: Path | None,
     progress: Progress | None = None,
 ) -> tuple[dict[str, Any], str]:
-    """Run one variant (or reuse its finished result in ``out``); its metrics and a note
-    of what was done ("computed", "reused", or why a stored result was recomputed)."""
-    run = resolve(cfg, variant)
-    vcfg = run.config
+    """Run one resolved scenario (or reuse its finished result in ``out``); its metrics and
+    a note of what was done ("computed", "reused", or why a stored result was recomputed)."""
+    variant, vcfg = scenario.name, scenario.config
     note = "computed"
     if out is not None:
         stored, note = _stored(out, variant, to_toml(vcfg))
@@ -78,9 +82,9 @@ def run_variant(
             if progress is not None:
                 progress(exo.n_steps, exo.n_steps)
             return stored, note
-    result = run_scenario(run, exogenous=exo, progress=progress)
+    result = run_scenario(scenario, exogenous=exo, progress=progress)
     ts, metrics, sim = result.timeseries, result.metrics, vcfg.simulation
-    if is_paper_week(cfg):
+    if is_paper_week(vcfg):
         metrics["fridge_violation_h_per_day_over_8_days"] = (
             metrics["fridge_violation_samples"] * sim.step_s / 3600.0 / 8.0
         )
@@ -90,8 +94,8 @@ def run_variant(
         series = out / f"timeseries_{variant}.csv"
         write_timeseries(series, ts)
         write_json(out / f"metrics_{variant}.json",
-                   {"config_toml": to_toml(vcfg), "timeseries_sha256": file_sha256(series),
-                    "metrics": metrics})
+                   {"config_toml": to_toml(vcfg), "provenance": result.provenance,
+                    "timeseries_sha256": file_sha256(series), "metrics": metrics})
     return metrics, note
 
 
@@ -142,25 +146,29 @@ def reproduce(
     progress: ProgressFactory | None = None,
     workers: int = 1,
     notes: Notes | None = None,
+    options: Sequence[tuple[str, Sections]] = (),
 ) -> dict[str, Any]:
-    """Run every variant (``workers`` processes at once), write summary.json and the
-    figures; return the summary. ``notes`` is told what was reused, recomputed (and why)
-    or removed from ``out``."""
+    """Run every variant on ``cfg`` (as read) with ``options`` (the command line's layers:
+    ``scenario.resolve_scenario``), ``workers`` processes at once; write summary.json and
+    the figures; return the summary. ``notes`` is told what was reused, recomputed (and
+    why) or removed from ``out``."""
     say = notes or (lambda _text: None)
+    scenarios = {v: resolve_scenario(cfg, v, options=options) for v in variants}
+    base = with_options(cfg, options)  # the folder's scenario: what no variant sets
     prepare_output_dir(out)
-    exo = build_exogenous(cfg)
-    removed = _remove_foreign(out, to_toml(cfg))
+    exo = build_exogenous(base)
+    removed = _remove_foreign(out, to_toml(base))
     if removed:
         say(f"removed {len(removed)} file(s) of an earlier run of another scenario: "
             f"{', '.join(removed)}")
-    write_run_header(out, cfg, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
+    write_run_header(out, base, inputs_hash(exo.pv_wh, exo.t_house_c, exo.secondary_wh))
     write_timeseries(out / "inputs.csv", inputs_frame(exo))
     bars = {} if progress is None else {v: progress(v, exo.n_steps) for v in variants}
     if workers > 1 and len(variants) > 1:
-        done = run_parallel(run_variant, {v: (cfg, v, exo, out) for v in variants}, workers,
-                            bars, exo.n_steps)
+        done = run_parallel(run_variant, {v: (scenarios[v], exo, out) for v in variants},
+                            workers, bars, exo.n_steps)
     else:
-        done = {v: run_variant(cfg, v, exo, out, bars.get(v)) for v in variants}
+        done = {v: run_variant(scenarios[v], exo, out, bars.get(v)) for v in variants}
     for v in variants:
         if done[v][1] != "computed":
             say(f"{v}: {done[v][1]}")
@@ -169,9 +177,9 @@ def reproduce(
     from resilient_hems.report.figures import reproduction_figures
 
     with writing(out):  # matplotlib's errors name no file
-        reproduction_figures(out, cfg, exo, list(variants))
+        reproduction_figures(out, base, exo, list(variants))
     write_atomic(out / "table.md",
-                 markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(cfg) else None)))
+                 markdown(*results_rows(runs, PAPER_TABLE if is_paper_week(base) else None)))
     # last of the results: a folder with a summary has its table and figures too
     write_json(out / "summary.json", summary)
     record_files(out)

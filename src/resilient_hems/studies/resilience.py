@@ -29,7 +29,6 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
-from resilient_hems.control.factory import resolve
 from resilient_hems.results import write_json
 from resilient_hems.studies.engine import (
     Engine,
@@ -48,7 +47,13 @@ from resilient_hems.studies.resilience_results import (
     month_table,
     size_table,
 )
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import (
+    Scenario,
+    Sections,
+    run_scenario,
+    scenario_or_error,
+    with_options,
+)
 from resilient_hems.systems import PAPER_SIZES, System
 from resilient_hems.weather import (
     BUNDLED_YEAR,
@@ -85,7 +90,7 @@ class ResilienceSpec:
 
 @dataclass(frozen=True)
 class WindowTask(VariantRunTask):
-    """One outage window of one size with one controller. ``config`` is the scenario the
+    """One outage window of one size with one controller. ``scenario`` is the scenario the
     task runs, or None when it could not be built (``invalid`` says why)."""
 
     key: str
@@ -94,7 +99,7 @@ class WindowTask(VariantRunTask):
     start: str  # ISO 8601 with UTC offset, first step
     end: str  # ISO 8601, the end of the last step
     days: float  # [d]
-    config: ScenarioConfig | None
+    scenario: Scenario | None
     invalid: str = ""
 
     def meta(self) -> dict[str, Any]:
@@ -103,7 +108,7 @@ class WindowTask(VariantRunTask):
             "strings": self.size.strings, "cost_usd": float(self.size.cost_usd),
             "controller": self.controller, "start": self.start, "end": self.end,
             "month": int(self.start[5:7]), "days": float(self.days),
-            "package_version": PACKAGE_VERSION,
+            "package_version": PACKAGE_VERSION, **self.provenance(),
         }
 
 
@@ -122,9 +127,14 @@ def study_base(cfg: ScenarioConfig) -> ScenarioConfig:
     """``cfg`` on the bundled year unless it names its own weather file (the year's missing
     last 15 minutes are held from its last row, with a warning where a window uses them:
     ``weather.validation``; gaps are filled only if the scenario asks)."""
-    if cfg.weather.path:
-        return cfg
-    return cfg.updated(weather={"path": BUNDLED_YEAR})
+    return with_options(cfg, year_weather(cfg))
+
+
+def year_weather(cfg: ScenarioConfig) -> list[tuple[str, Sections]]:
+    """What :func:`study_base` does to ``cfg``, as a layer of a task's scenario
+    (``scenario.resolve_scenario``): none when ``cfg`` names its own weather file."""
+    return [] if cfg.weather.path else [("the year's weather",
+                                         {"weather": {"path": BUNDLED_YEAR}})]
 
 
 def load_weather(cfg: ScenarioConfig) -> pd.DataFrame:
@@ -169,28 +179,33 @@ def task_key(scenario_toml: str, controller: str, weather_digest: str) -> str:
 
 def make_tasks(spec: ResilienceSpec, base: ScenarioConfig, weather: pd.DataFrame,
                weather_digest: str) -> list[WindowTask]:
-    """Every (size, controller, window) of the study, in that order. A size whose scenario
-    fails validation gives tasks with ``config=None`` (recorded as errors, not run); each
-    size is put on ``base`` by :meth:`System.apply`, as in ``hems sizing``."""
+    """Every (size, controller, window) of the study, in that order, each resolved by
+    ``scenario.resolve_scenario``: ``base``, the size as in ``hems sizing``, the
+    controller, the year's weather unless ``base`` names a file, the window. A task whose
+    layers do not make a valid scenario has ``scenario=None`` (recorded as an error, not
+    run)."""
     tasks = []
     span = pd.Timedelta(days=spec.days)
     for size in spec.sizes:
-        try:
-            sized: ScenarioConfig | None = size.apply(base)
-            invalid = ""
-        except ConfigError as err:
-            sized, invalid = None, str(err)
         for start in window_starts(weather, spec.every_days):
-            cfg = None if sized is None else sized.updated(
-                simulation={"start": start.to_pydatetime(), "days": spec.days})
-            toml = to_toml(cfg) if cfg is not None else json.dumps(
-                {"base": to_toml(base), "size": repr(size), "start": start.isoformat(),
-                 "days": spec.days})
+            options = [*year_weather(base), window_layer(start, spec.days)]
             for controller in spec.controllers:
+                scenario, invalid = scenario_or_error(base, controller, system=size,
+                                                      options=options)
+                toml = to_toml(scenario.config) if scenario is not None else json.dumps(
+                    {"base": to_toml(base), "size": repr(size), "start": start.isoformat(),
+                     "days": spec.days})
                 tasks.append(WindowTask(task_key(toml, controller, weather_digest), size,
                                         controller, start.isoformat(),
-                                        (start + span).isoformat(), spec.days, cfg, invalid))
+                                        (start + span).isoformat(), spec.days, scenario,
+                                        invalid))
     return tasks
+
+
+def window_layer(start: pd.Timestamp, days: float) -> tuple[str, Sections]:
+    """A study's outage window as a layer of its scenarios (``scenario.resolve_scenario``)."""
+    return f"window {start.isoformat()}", {"simulation": {"start": start.to_pydatetime(),
+                                                          "days": days}}
 
 
 def run_window(task: WindowTask, weather: pd.DataFrame) -> dict[str, Any]:
@@ -199,9 +214,9 @@ def run_window(task: WindowTask, weather: pd.DataFrame) -> dict[str, Any]:
     never raises."""
 
     def compute() -> dict[str, Any]:
-        if task.config is None:
+        if task.scenario is None:
             raise ConfigError(task.invalid)
-        return run_scenario(resolve(task.config, task.controller), weather).metrics
+        return run_scenario(task.scenario, weather).metrics
 
     return task_row(task.meta(), compute)
 
@@ -230,7 +245,7 @@ def run_resilience(
 
     def plan() -> Plan:
         year = load_weather(base) if weather is None else weather
-        return Plan(make_tasks(spec, base, year, weather_sha256(year)), year)
+        return Plan(make_tasks(spec, spec.base, year, weather_sha256(year)), year, spec.base)
 
     with runner.interruptible():
         done = runner.run(plan, progress)

@@ -7,8 +7,10 @@ The store is ``studies.store``'s, its columns typed for window rows (:data:`WIND
 A window counts as *served* when the fridge got power every time it needed it
 (``fridge_not_served_h_per_day == 0``), as served *within tolerance* when it went without for
 at most ``tolerance_h`` hours per day, and as *food safe* by the run's USDA and CDC verdicts
-(``food_safety``). Shares are over the windows that ran (status ``ok``); a size with a failed
-window is reported with its error count and is never chosen as the cheapest.
+(``food_safety``): safe only where the rule says safe for good (:func:`safe_verdicts`: a
+window without a verdict, or whose spell above the limit was still adding up at its end,
+"safe so far", is not). Shares are over the windows that ran (status ``ok``); a size with a
+failed window is reported with its error count and is never chosen as the cheapest.
 
 Targets are one comparison, ``METRIC OP NUMBER`` (``fridge_ok>=0.95``): a share of the
 table (:data:`TARGET_METRICS`), one of ``>= > <= <``, and a share in [0, 1].
@@ -55,6 +57,9 @@ TARGET_METRICS: dict[str, str] = {
 }
 """The shares of the per-size table that a target may compare [-]."""
 
+FOOD: tuple[str, ...] = ("food_safe_usda", "food_safe_cdc")
+"""The runs' food verdicts (True, False or None: unknown; ``metrics.run_metrics``)."""
+
 DISTRIBUTIONS: tuple[str, ...] = (
     "fridge_not_served_h_per_day",  # [h/day]
     "fridge_violation_h_per_day",  # [h/day]
@@ -94,6 +99,37 @@ _EXAMPLE = "write METRIC OP NUMBER, e.g. fridge_ok>=0.95"
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
+def parse_comparison(text: str, rest: str, after: str, metric: str,
+                     example: str = _EXAMPLE) -> tuple[str, float]:
+    """The comparison and share that end a target ``text``: ``rest``, what follows its metric
+    (``after``, named in a message), is ``OP NUMBER`` with OP one of ``>= > <= <`` and
+    NUMBER a share of ``metric`` in [0, 1]; a :class:`TargetError` saying what is wrong
+    otherwise (a missing or unknown comparison, a missing or malformed number, a percent,
+    text after the number)."""
+    rest = rest.lstrip()
+    op_match = re.match(r"[<>=!]+", rest)
+    if op_match is None:
+        raise TargetError(f"target {text!r}: expected a comparison (>=, >, <=, <) after "
+                          f"{after}; {example}")
+    op = op_match.group()
+    if op not in _OPERATORS:
+        raise TargetError(f"target {text!r}: {op!r} is not a comparison here; use >=, >, <= "
+                          "or <")
+    number = rest[op_match.end():].strip()
+    if not number:
+        raise TargetError(f"target {text!r}: expected a number after {op}; {example}")
+    if _NUMBER_RE.fullmatch(number) is None:
+        suffix = " (one condition only)" if " " in number else ""
+        percent = " (a share: write 0.95 for 95 %)" if number.endswith("%") else ""
+        raise TargetError(f"target {text!r}: {number!r} is not a number{percent}{suffix}")
+    value = float(number)
+    if not 0.0 <= value <= 1.0:
+        raise TargetError(f"target {text!r}: {metric} is a share in [0, 1], got {number}"
+                          + (f" (a share: write {value / 100:g} for {number} %)"
+                             if 1.0 < value <= 100.0 else ""))
+    return op, value
+
+
 def parse_target(text: str) -> Target:
     """Read a target such as ``"fridge_ok>=0.95"`` (spaces between the parts allowed).
 
@@ -112,27 +148,7 @@ def parse_target(text: str) -> Target:
         hint = f" (did you mean {close[0]}?)" if close else ""
         raise TargetError(f"target {text!r}: unknown metric {metric!r}{hint}; choose one of "
                           f"{', '.join(TARGET_METRICS)}")
-    rest = s[name.end():].lstrip()
-    op_match = re.match(r"[<>=!]+", rest)
-    if op_match is None:
-        raise TargetError(f"target {text!r}: expected a comparison (>=, >, <=, <) after "
-                          f"{metric}; {_EXAMPLE}")
-    op = op_match.group()
-    if op not in _OPERATORS:
-        raise TargetError(f"target {text!r}: {op!r} is not a comparison here; use >=, >, <= "
-                          "or <")
-    number = rest[op_match.end():].strip()
-    if not number:
-        raise TargetError(f"target {text!r}: expected a number after {op}; {_EXAMPLE}")
-    if _NUMBER_RE.fullmatch(number) is None:
-        suffix = " (one condition only)" if " " in number else ""
-        percent = " (a share: write 0.95 for 95 %)" if number.endswith("%") else ""
-        raise TargetError(f"target {text!r}: {number!r} is not a number{percent}{suffix}")
-    value = float(number)
-    if not 0.0 <= value <= 1.0:
-        raise TargetError(f"target {text!r}: {metric} is a share in [0, 1], got {number}"
-                          + (f" (a share: write {value / 100:g} for {number} %)"
-                             if 1.0 < value <= 100.0 else ""))
+    op, value = parse_comparison(text, s[name.end():], metric, metric)
     return Target(metric, op, value)
 
 
@@ -169,8 +185,8 @@ def _entry(g: pd.DataFrame, tolerance_h: float) -> dict[str, Any]:
     not_served = ok["fridge_not_served_h_per_day"].to_numpy(dtype=float)
     entry["fridge_ok"] = float(np.mean(not_served == 0.0))
     entry["fridge_ok_tol"] = float(np.mean(not_served <= tolerance_h + _TOL_EPS))
-    entry["food_ok_usda"] = float(ok["food_safe_usda"].astype(bool).mean())
-    entry["food_ok_cdc"] = float(ok["food_safe_cdc"].astype(bool).mean())
+    entry["food_ok_usda"] = float(safe_verdicts(ok, "food_safe_usda").mean())
+    entry["food_ok_cdc"] = float(safe_verdicts(ok, "food_safe_cdc").mean())
     for col in DISTRIBUTIONS:
         x = ok[col].to_numpy(dtype=float)
         entry[f"{col}_median"] = float(np.median(x))
@@ -181,10 +197,30 @@ def _entry(g: pd.DataFrame, tolerance_h: float) -> dict[str, Any]:
     entry["worst"] = {
         "start": worst["start"], "end": worst["end"],
         **{c: float(worst[c]) for c in DISTRIBUTIONS},
-        "food_safe_usda": bool(worst["food_safe_usda"]),
-        "food_safe_cdc": bool(worst["food_safe_cdc"]),
+        **{col: bool(safe_verdicts(ok.loc[[worst.name]], col).iloc[0]) for col in FOOD},
     }
     return entry
+
+
+def safe_verdicts(rows: pd.DataFrame, col: str) -> pd.Series:
+    """Each run's food verdict ``col`` (``food_safe_usda``, ``food_safe_cdc``) as 1 where
+    it is safe for good and 0 otherwise, over every run of ``rows``: a failed run, a run
+    without the verdict (unknown) and a run whose spell was still adding up at its end
+    (``food_<rule>_open_at_end``: "safe so far", ``report.tables.food_verdict``) count as
+    not safe, so that a share of them never reads safer than the runs are."""
+    ok = rows["status"] == "ok"
+    verdict = rows[col] if col in rows else pd.Series(None, index=rows.index, dtype=object)
+    still_open = rows.get(f"food_{col.removeprefix('food_safe_')}_open_at_end")
+    safe = ok & verdict.notna() & verdict.fillna(False).astype(bool)
+    if still_open is not None:
+        safe &= ~still_open.fillna(True).astype(bool)
+    return safe.astype(float)
+
+
+def unknown_verdicts(rows: pd.DataFrame, col: str) -> int:
+    """Runs of ``rows`` without the verdict ``col`` (failed, or none recorded)."""
+    known = (rows["status"] == "ok") & (rows[col].notna() if col in rows else False)
+    return int(len(rows) - known.sum())
 
 
 def month_table(rows: pd.DataFrame, sizes: Sequence[str], controllers: Sequence[str]

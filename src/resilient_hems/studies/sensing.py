@@ -50,7 +50,6 @@ import pandas as pd
 import pyarrow as pa
 
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
-from resilient_hems.control.factory import resolve
 from resilient_hems.report.tables import share_cell, spread_cell
 from resilient_hems.results import write_atomic, write_json
 from resilient_hems.studies.engine import (
@@ -76,7 +75,7 @@ from resilient_hems.studies.resilience import (
     task_key,
     weather_sha256,
 )
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import Scenario, Sections, run_scenario, scenario_or_error
 from resilient_hems.studies.store import study_row_types
 
 STORE = "sensing.parquet"
@@ -99,10 +98,12 @@ class Sensing:
     description: str
     sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
-    def config(self, base: ScenarioConfig) -> ScenarioConfig:
+    def layer(self) -> tuple[str, Sections]:
+        """The configuration as a layer of a task's scenario (``scenario.resolve_scenario``):
+        :data:`HOUSE` with the configuration's own sections over it."""
         merged = {s: {**HOUSE.get(s, {}), **self.sections.get(s, {})}
                   for s in {*HOUSE, *self.sections}}
-        return base.updated(**merged)
+        return f"sensing {self.name}", merged
 
 
 SENSINGS: tuple[Sensing, ...] = (
@@ -186,33 +187,35 @@ class SensingTask(VariantRunTask):
     seed: int
     start: str
     days: float
-    config: ScenarioConfig | None
+    scenario: Scenario | None
     invalid: str = ""
 
     def meta(self) -> dict[str, Any]:
         return {"key": self.key, "sensing": self.sensing, "seed": int(self.seed),
                 "window_start": self.start, "days": float(self.days),
-                "controller": self.controller, "package_version": PACKAGE_VERSION}
+                "controller": self.controller, "package_version": PACKAGE_VERSION,
+                **self.provenance()}
 
 
 def make_tasks(spec: SensingSpec, digest: str) -> list[SensingTask]:
-    """Every (configuration, seed, controller), in that order."""
+    """Every (configuration, seed, controller), in that order, each resolved by
+    ``scenario.resolve_scenario``: ``spec.base``, the controller, the study's period and
+    seed, the sensing configuration."""
     sim = spec.base.simulation
     days = float(spec.days or sim.days)
     tasks = []
     for sensing in spec.sensings:
         for seed in spec.seeds:
-            try:
-                cfg: ScenarioConfig | None = sensing.config(spec.base.updated(
-                    simulation={"days": days}, faults={"seed": seed}))
-                invalid, toml = "", to_toml(cfg)
-            except ConfigError as err:
-                cfg, invalid = None, str(err)
-                toml = repr((to_toml(spec.base), sensing, seed, days))
+            options = [(f"days {days:g}, seed {seed}",
+                        {"simulation": {"days": days}, "faults": {"seed": seed}}),
+                       sensing.layer()]
             for controller in spec.controllers:
+                scenario, invalid = scenario_or_error(spec.base, controller, options=options)
+                toml = (to_toml(scenario.config) if scenario is not None else
+                        repr((to_toml(spec.base), sensing, seed, days)))
                 tasks.append(SensingTask(task_key(toml, controller, digest), sensing.name,
-                                         controller, seed, sim.start.isoformat(), days, cfg,
-                                         invalid))
+                                         controller, seed, sim.start.isoformat(), days,
+                                         scenario, invalid))
     return tasks
 
 
@@ -233,9 +236,9 @@ def run_sensing_task(task: SensingTask, weather: pd.DataFrame) -> dict[str, Any]
     errors."""
 
     def compute() -> dict[str, Any]:
-        if task.config is None:
+        if task.scenario is None:
             raise ConfigError(task.invalid)
-        result = run_scenario(resolve(task.config, task.controller), weather)
+        result = run_scenario(task.scenario, weather)
         return {**result.metrics, **estimation_errors(result.timeseries)}
 
     return task_row(task.meta(), compute)
@@ -260,7 +263,7 @@ def run_sensing(spec: SensingSpec, out: Path, engine: Engine | None = None,
 
     def plan() -> Plan:
         weather = load_weather(spec.base)
-        return Plan(make_tasks(spec, weather_sha256(weather)), weather)
+        return Plan(make_tasks(spec, weather_sha256(weather)), weather, spec.base)
 
     with runner.interruptible():
         done = runner.run(plan, progress)

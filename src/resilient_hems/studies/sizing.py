@@ -2,13 +2,14 @@
 every PV + battery size with every controller, resiliency against system cost, and the
 paper's claim that the baseline needs twice the cost for the MPC's resiliency on system A.
 
-Each run is ``run_scenario(resolve(system.apply(cfg), controller))`` (:func:`sizing_runs`;
-the same sized scenario as ``hems resilience`` builds, ``System.apply``) in a worker process
-(:func:`~resilient_hems.studies.workers.process_pool`, MPC runs first: they take about a
-minute a week, the baseline a few seconds). A finished run leaves, in ``out/runs/``, its
-time series and then its marker ``<size>_<controller>.json`` (the configuration as TOML
-and the metrics), each written atomically; a rerun into the same folder reuses a run
-only when both files exist and the marker's TOML equals the run's configuration.
+Each run is ``run_scenario(resolve_scenario(cfg, controller, system=size))``
+(:func:`sizing_runs`; the same sized scenario as ``hems resilience`` builds,
+``System.apply``) in a worker process (:func:`~resilient_hems.studies.workers.process_pool`,
+MPC runs first: they take about a minute a week, the baseline a few seconds). A finished
+run leaves, in ``out/runs/``, its time series and then its marker
+``<size>_<controller>.json`` (the configuration as TOML, its provenance and the metrics),
+each written atomically; a rerun into the same folder reuses a run only when both files
+exist and the marker's TOML equals the run's configuration.
 
 Outputs: ``sizing.json`` (``rows``: one per size and controller; ``claim``: the cost
 comparison), ``sizing.md`` (the table and the claim), ``fig8_resiliency_vs_cost.png``,
@@ -22,7 +23,6 @@ import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, to_toml
-from resilient_hems.control.factory import VARIANTS, VariantRun, resolve
+from resilient_hems.control.factory import VARIANTS
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.report.tables import markdown
 from resilient_hems.results import (
@@ -43,7 +43,7 @@ from resilient_hems.results import (
 )
 from resilient_hems.sim.loop import Progress
 from resilient_hems.sim.record import Col
-from resilient_hems.studies.scenario import run_scenario
+from resilient_hems.studies.scenario import Scenario, resolve_scenario, run_scenario
 from resilient_hems.studies.workers import run_parallel
 from resilient_hems.systems import PAPER_SIZES, System
 
@@ -88,27 +88,27 @@ _TOL = 1e-9  # h/day: "at most the MPC's value" compares floats computed the sam
 
 @dataclass(frozen=True)
 class SizingRun:
-    """One run of the study: a size, a controller and the sized scenario."""
+    """One run of the study: a size, a controller and the scenario resolved for both."""
 
     size: str
     controller: str
-    config: ScenarioConfig
+    scenario: Scenario
 
     @property
     def key(self) -> str:
         return f"{self.size}_{self.controller}"
 
-    @cached_property
-    def scenario(self) -> VariantRun:
-        """The sized scenario as the controller variant runs it."""
-        return resolve(self.config, self.controller)
+    @property
+    def config(self) -> ScenarioConfig:
+        return self.scenario.config
 
 
 def sizing_runs(cfg: ScenarioConfig, sizes: Mapping[str, System],
                 controllers: Sequence[str]) -> list[SizingRun]:
     """Every size with every controller, in that order: ``cfg`` sized by
-    :meth:`System.apply` (its battery-limit reading kept)."""
-    return [SizingRun(name, kind, system.apply(cfg))
+    :meth:`System.apply` (its battery-limit reading kept), through
+    ``scenario.resolve_scenario``."""
+    return [SizingRun(name, kind, resolve_scenario(cfg, kind, system=system))
             for name, system in sizes.items() for kind in controllers]
 
 
@@ -191,7 +191,8 @@ def execute_run(out: Path, run: SizingRun, progress: Progress | None = None) -> 
     # the series first: a marker exists only when its series is complete
     write_timeseries(series, result.timeseries)
     write_json(marker, {"size": run.size, "controller": run.controller,
-                        "config_toml": _run_toml(run), "metrics": metrics})
+                        "config_toml": _run_toml(run), "provenance": result.provenance,
+                        "metrics": metrics})
     return metrics
 
 

@@ -34,6 +34,7 @@ ROW_TYPES: dict[str, pa.DataType] = {
     "error": pa.string(), "error_where": pa.string(), "warnings": pa.string(),
     "weather_padded": pa.bool_(), "package_version": pa.string(), "wall_s": pa.float64(),
     "cpu_s": pa.float64(), "finished_at": pa.string(), "worker": pa.string(),
+    "scenario_layers": pa.string(),
 }
 """The columns of every study's row (``engine``), typed so that every part agrees on them
 (a part whose rows all passed would otherwise store the empty ``error`` column as type

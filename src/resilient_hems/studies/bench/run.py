@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 
 from resilient_hems.config import ScenarioConfig
-from resilient_hems.control.factory import resolve
 from resilient_hems.control.mpc.dp import warm_up_kernels
 from resilient_hems.control.mpc.dp.passes import compiled
 from resilient_hems.control.mpc.problem import controller_model
@@ -43,6 +42,7 @@ from resilient_hems.studies.bench.sampling import (
     every_solve_check,
     quality_check,
 )
+from resilient_hems.studies.scenario import resolve_scenario, with_options
 
 
 def _measured_gap(comp: dict[str, Any] | None) -> dict[str, Any]:
@@ -72,7 +72,8 @@ def run_bench(
     t_start = time.perf_counter()
     env = environment()  # the commit this run starts from
     base = ScenarioConfig() if cfg is None else cfg
-    main_cfg = base.updated(simulation={"days": float(opts.days)})
+    week = ("bench days", {"simulation": {"days": float(opts.days)}})
+    main_cfg = with_options(base, [week])
     methods = [m for m in SAMPLE_METHODS if m in opts.cases]
     # the kernels' first call (a compile on a fresh machine, else a load from the disk
     # cache), once and on its own; each case process loads them again in its build step
@@ -96,12 +97,13 @@ def run_bench(
     for name in MPC_CASES:
         if name in SYSTEMS and name in opts.cases:
             days = float(min(opts.days, SYSTEM_DAYS.get(name, opts.days)))
-            sized = main_cfg.updated(**SYSTEMS[name], simulation={"days": days})
-            specs.append(CaseSpec(name, resolve(sized, "mpc")))
+            sized = (f"bench case {name}", {**SYSTEMS[name], "simulation": {"days": days}})
+            specs.append(CaseSpec(name, resolve_scenario(base, "mpc", options=[sized]).run))
         elif name in opts.cases:
-            specs.append(CaseSpec(name, resolve(main_cfg, name)))
+            specs.append(CaseSpec(name, resolve_scenario(base, name, options=[week]).run))
     if "baseline" in opts.cases:
-        specs.append(CaseSpec("baseline", resolve(main_cfg, "baseline")))
+        specs.append(CaseSpec("baseline",
+                              resolve_scenario(base, "baseline", options=[week]).run))
     runs: dict[str, tuple[CaseSpec, dict[str, Any]]] = {}
     comparisons: dict[str, Any] = {}
     every_by_case: dict[str, Any] = {}
@@ -159,15 +161,16 @@ def run_bench(
         done_so_far()
 
     if "quality" in opts.cases:
-        cfg1 = base.updated(simulation={"days": 1.0})
-        ship_spec = CaseSpec("mpc_1day", resolve(cfg1, "mpc"))
+        day = resolve_scenario(base, "mpc", options=[("one day", {"simulation": {"days": 1.0}})])
+        cfg1 = day.config
+        ship_spec = CaseSpec("mpc_1day", day.run)
         if opts.days == 1 and "mpc" in runs:
             ship = runs["mpc"][1]
         else:
             ship = run(ship_spec)
             quality_cases.append(ship["summary"])
         settings = ReferenceSettings(opts.ref_gap, opts.ref_loop_limit_s, opts.threads)
-        ref_spec = CaseSpec("mpc_1day_reference", resolve(cfg1, "mpc"), grid=FINE_GRID,
+        ref_spec = CaseSpec("mpc_1day_reference", day.run, grid=FINE_GRID,
                             reference=settings if opts.reference == "milp" else None)
         ref = run(ref_spec)
         quality_cases.append(ref["summary"])
