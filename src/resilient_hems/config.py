@@ -312,7 +312,10 @@ class SimulationConfig(Section):
 
 
 class SupervisorConfig(Section):
-    """Safety envelope around every controller: measurement and forecast checks."""
+    """Safety envelope around every controller: readings, forecasts, deadline, leases.
+
+    Measurement and forecast checks, the deadline of a step's decision and the lease of
+    the commands sent."""
 
     max_measurement_age_s: float = num(
         300.0, 1, 86400, "older readings count as missing; a reading is due every step [s]"
@@ -325,6 +328,19 @@ class SupervisorConfig(Section):
     )
     correction_steps: int = num(
         6, 0, 1000, "steps of PV forecast replaced after a disagreement"
+    )
+    # Wall clock per step, measured around forecast, estimate and decide (in simulation as
+    # in a house); generous by default, so that only a hung or runaway part trips it: the
+    # MPC's own solve deadline (controller.solve_deadline_s) acts long before.
+    step_deadline_s: float = num(
+        600.0, 0.001, 86400,
+        "wall-clock deadline of a step's forecast, estimate and decision; past it, or when "
+        "one of them raises, the step takes the safe default [s]",
+    )
+    command_lease_steps: int = num(
+        2, 1, 1000,
+        "a command expires this many steps after the start of its step; a house still "
+        "holding it then follows its own thermostat and sheds the secondary circuit [steps]",
     )
 
 

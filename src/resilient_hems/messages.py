@@ -1,6 +1,8 @@
-"""The loop's vocabulary: what a plant reports, what a forecaster predicts, what a controller
-commands and why. Every layer that takes part in a closed loop (control, sim, and later the
-live service) speaks in these types, so this module imports nothing from the package.
+"""The loop's vocabulary: what a plant reports (an observation keyed by time) and
+acknowledges (a command received), what a forecaster predicts, what a controller commands
+(with a lease) and why. Every layer that takes part in a closed loop (control, sim, and
+later the live service) speaks in these types, so this module imports nothing from the
+package.
 
 Statuses and sources are ``StrEnum``s whose values are the strings written to a run's time
 series (``solve_status``, ``source``), so records on disk read as before.
@@ -26,6 +28,9 @@ class SolveStatus(StrEnum):
     ERROR = "error"  # the solver raised; the exception is in the detail
     OTHER = "other"  # any other solver outcome; the solver's own text is the detail
     NO_MEASUREMENT = "no valid measurement"  # the supervisor held the safe default
+    # the step's forecast, estimate or decision raised or passed its deadline: the
+    # supervisor's safe default (the record's step_error says what happened)
+    STEP_FAILED = "step failed"
     NONE = ""
 
     @property
@@ -74,10 +79,27 @@ class Served:
     battery_full: bool = False
 
 
+class GridStatus(StrEnum):
+    """Whether the utility grid feeds the house."""
+
+    UP = "up"
+    DOWN = "down"  # an outage: the house runs on its PV and battery alone
+
+
 @dataclass(frozen=True)
 class Observation:
-    """Measurements at the start of step ``k`` (at ``time``); NaN = missing; ages [s].
-    ``served``: what the plant did over the step before (None: no step yet)."""
+    """What the house reports at ``time``, the start of a step: its readings (NaN =
+    missing) and their ages [s]; ``served``, what it did over the step before (None: no
+    step yet), so the outcome of a command arrives with the next observation; the grid's
+    status; and the readings of sensors not every house has (None: no such sensor, NaN: the
+    sensor gave nothing).
+
+    Observations are keyed by ``time``: ``k`` is the plant's count of its observations
+    (the simulator's step index), for diagnostics only; no forecaster, estimator, fault
+    wrapper, supervisor or controller reads it (they go by ``time``).
+
+    The grid defaults to down: this package keeps a house through an outage, and a house
+    that does not say is run as if it had none."""
 
     k: int
     time: pd.Timestamp
@@ -87,6 +109,9 @@ class Observation:
     e_bat_age_s: float = 0.0
     pv_last_wh: float = float("nan")  # PV potential measured over the previous step [Wh]
     served: Served | None = None
+    grid: GridStatus = GridStatus.DOWN
+    t_house_c: float | None = None  # indoor temperature now [degC]; None: no thermometer
+    pv_w: float | None = None  # PV power, mean over the previous step [W]; None: no meter
 
 
 class StateSource(StrEnum):
@@ -144,8 +169,12 @@ class Forecast:
 @dataclass(frozen=True)
 class Command:
     """What the house is told to do for one step: loads on/off and the charge controller's
-    c and x_bat. ``expires_at``: a device that has heard nothing newer by then falls back on
-    its own rule (its thermostat), so a silent controller never leaves a load latched."""
+    c and x_bat. ``expires_at``: the command's lease; a house still holding it at a step
+    that starts at or after that time has heard nothing newer and falls back on its own
+    rule (the fridge on its thermostat, the secondary circuit shed, normal charging), so a
+    silent controller never leaves a load latched. The loop sets it on every command it
+    sends (``[supervisor] command_lease_steps`` ahead); None: a command that never expires
+    (one built by hand)."""
 
     u_fr: int
     u_s: int
@@ -153,6 +182,16 @@ class Command:
     rate: float = 1.0  # x_bat: multiple of the normal charge limit (2 = fast)
     discharge: int = 1
     expires_at: pd.Timestamp | None = None
+
+
+@dataclass(frozen=True)
+class Ack:
+    """A plant's receipt of a command: the command it now holds (with its lease) and the
+    start of the step it was sent for. It is all a house can say at once: what the command
+    did arrives in the next observation (``Observation.served``)."""
+
+    command: Command
+    time: pd.Timestamp
 
 
 @dataclass(frozen=True)

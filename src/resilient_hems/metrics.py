@@ -11,6 +11,9 @@ Definitions (all documented in REPRODUCTION.md):
   band. Primary resiliency = 24 h minus this, per day (the paper's fig. 8 measure).
 * secondary not served: steps in which secondary load was wanted (schedule) but not
   powered, in % of the steps in which it was wanted.
+* failed steps: steps whose forecast, estimate or decision raised, or ran past
+  ``[supervisor] step_deadline_s`` (``step_error`` not empty); each took the supervisor's
+  safe default.
 * food safety (``food_safety``): the time above 40 °F (4.444 °C) and without power over
   the run and the longest spell of each, and whether the food is still safe by the USDA
   rule (more than 2 h above 40 °F in all) and the paper's CDC rule (4 h or more without
@@ -100,6 +103,9 @@ def run_metrics(
         "fallback_steps": int((sources == DecisionSource.FALLBACK).sum()),
         "previous_plan_steps": int((sources == DecisionSource.PREVIOUS_PLAN).sum()),
         "safe_default_steps": int((sources == DecisionSource.SAFE_DEFAULT).sum()),
+        # steps whose forecast, estimate or decision raised or passed the step's deadline
+        # (each took the safe default; counted in safe_default_steps too)
+        "failed_steps": int((ts[Col.STEP_ERROR.value].astype(str).to_numpy() != "").sum()),
         "estimated_state_steps": int(col(Col.ESTIMATED_STATE).sum()),
         "forecast_repaired_steps": int((col(Col.FORECAST_REPAIRED) > 0).sum()),
         "time_limit_steps": int((statuses == SolveStatus.TIME_LIMIT).sum()),

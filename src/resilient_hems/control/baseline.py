@@ -13,7 +13,11 @@ from resilient_hems.models.battery import discharge_wh
 
 
 def thermostat(t_fr_c: float, was_on: int, t_low_c: float, t_high_c: float) -> int:
-    """Dead-band rule: on at or above the upper limit, off at or below the lower one."""
+    """Dead-band rule: on at or above the upper limit, off at or below the lower one
+    (else as it was, ``was_on``). The one dead band of the package: the baseline's, the
+    simulated house's own thermostat when its command has expired (``sim.plant``), and the
+    safe default's when it has no house temperature to look ahead with
+    (``control.supervisor``)."""
     if t_fr_c >= t_high_c:
         return 1
     if t_fr_c <= t_low_c:

@@ -25,6 +25,15 @@ controller command from garbage.
   said (by more than ``forecast_tolerance_wh``), the next ``correction_steps`` of the PV
   forecast are replaced by the measured value (persistence, within the clear-sky bound).
   Each repair is counted in the decision.
+* A step whose forecast, estimate or decision failed (raised, or passed the step's
+  deadline: the loop, ``sim.loop``) gets the safe default too (:meth:`Supervisor.fail_safe`,
+  status ``step failed``), from what did not fail: this step's forecast, else the last one
+  checked shifted to now (padded like any short one); this step's estimate, else the last
+  one with the fridge one step on through the model under the compressor as served (the
+  battery not seen), else the fridge's prior; without any house temperature to look ahead
+  with, the compressor is on the plain dead band (the baseline's ``thermostat``). Such a
+  step does not hold the safe default: the next one goes back to the controller if its
+  state is fresh.
 """
 
 from __future__ import annotations
@@ -33,9 +42,11 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pandas as pd
 
 from resilient_hems.config import SupervisorConfig
 from resilient_hems.control.base import Controller
+from resilient_hems.control.baseline import thermostat
 from resilient_hems.control.mpc.problem import ControllerModel
 from resilient_hems.control.robust import PVErrorDerating
 from resilient_hems.messages import (
@@ -51,6 +62,8 @@ from resilient_hems.messages import (
 )
 from resilient_hems.models.battery import discharge_wh
 from resilient_hems.models.fridge import next_temperature_c
+
+NAN = float("nan")
 
 _SAFE_DEFAULT_FRIDGE = {StateSource.MEASURED: "measured", StateSource.MODEL: "model estimate",
                         StateSource.PRIOR: "prior", StateSource.OPEN_LOOP: "model (no sensor)"}
@@ -120,22 +133,31 @@ class Supervisor:
     _pv_measured: float = 0.0
     # the command sent, and the PV the forecast said for its step (before any margin)
     _last: tuple[Command, float] | None = None
+    # the step being decided and the command sent before it (a decision that fails its
+    # step is not sent: fail_safe restores the latch)
+    _step_start: tuple[pd.Timestamp | None, tuple[Command, float] | None] = (None, None)
+    _scored_at: pd.Timestamp | None = None  # the step the robust option last scored
+    # the last step checked: its time, its checked forecast and the state it acted on
+    _seen: tuple[pd.Timestamp, Forecast | None, StateEstimate] | None = None
 
     def __post_init__(self) -> None:
         self.name = self.name or self.inner.name
 
     def decide(self, obs: Observation, forecast: Forecast, estimate: StateEstimate
                ) -> Decision:
+        self._step_start = (obs.time, self._last)
         repaired, n_repaired = self._repair(forecast)
         if self.robust is not None:  # the forecaster's own errors, before the PV check
             self.robust.score(obs.pv_last_wh)
             self.robust.record(repaired.pv_wh)
+            self._scored_at = obs.time
         fc, n_pv = self._check_pv(obs, repaired)
         n_repaired += n_pv
         said = float(fc.pv_wh[0])  # what the forecast claims, before any margin
         # the safe default keeps the forecast as it is: a margin is for planning, and the
         # fallback's check of what can run the compressor needs the expected PV
         safe_fc = fc
+        self._seen = (obs.time, safe_fc, estimate)
         if self.robust is not None:
             fc = replace(fc, pv_wh=self.robust.lower(fc.pv_wh))
         estimated = not estimate.measured
@@ -145,6 +167,7 @@ class Supervisor:
             modelled = all(src in (*FRESH_SOURCES, StateSource.MODEL) for src in sources)
             if (self._holding_safe or self._estimated_steps > self.limits.max_estimate_steps
                     or not modelled):
+                self._holding_safe = True
                 return self._safe_default(safe_fc, n_repaired, estimate, said)
         else:
             self._estimated_steps, self._holding_safe = 0, False
@@ -153,17 +176,80 @@ class Supervisor:
         self._last = (decision.command, said)
         return replace(decision, forecast_repaired=n_repaired, estimated_state=estimated)
 
-    def _safe_default(self, fc: Forecast, n_repaired: int, estimate: StateEstimate,
+    def fail_safe(self, now: pd.Timestamp, obs: Observation | None,
+                  forecast: Forecast | None, estimate: StateEstimate | None
+                  ) -> tuple[Decision, StateEstimate]:
+        """The safe default of the step starting at ``now`` whose forecast, estimate or
+        decision failed (module docstring), and the state it acted on. ``obs``,
+        ``forecast``, ``estimate``: what the step got before the failure (None: that part
+        raised or never ran). The robust option records the step's forecast as unknown,
+        so its leads stay aligned."""
+        when, sent_before = self._step_start
+        if when == now:  # a decision made this step and not sent
+            self._last = sent_before
+        if self.robust is not None and self._scored_at != now:
+            self.robust.score(NAN if obs is None else obs.pv_last_wh)
+            self.robust.record(np.full(self.horizon, NAN))
+            self._scored_at = now
+        fc, n_repaired = (self._repair(forecast) if forecast is not None
+                          else self._held_forecast(now))
+        state = estimate if estimate is not None else self._carried_estimate(obs)
+        said = NAN if fc is None else float(fc.pv_wh[0])
+        decision = self._safe_default(fc, n_repaired, state, said)
+        self._seen = (now, fc, state)
+        return replace(decision, status=SolveStatus.STEP_FAILED), state
+
+    def _held_forecast(self, now: pd.Timestamp) -> tuple[Forecast | None, int]:
+        """The last forecast checked, shifted to start at ``now`` and repaired (None: none,
+        or none reaching ``now``), and the values repaired."""
+        if self._seen is None or self._seen[1] is None:
+            return None, 0
+        then, fc, _ = self._seen
+        shift = round((now - then).total_seconds() * self.steps_per_day / 86400.0)
+        if not 0 <= shift < len(fc):
+            return None, 0
+        clear = None if fc.pv_clearsky_wh is None else fc.pv_clearsky_wh[shift:]
+        return self._repair(Forecast(pv_wh=fc.pv_wh[shift:], t_house_c=fc.t_house_c[shift:],
+                                     secondary_wh=fc.secondary_wh[shift:],
+                                     pv_clearsky_wh=clear, time=now))
+
+    def _carried_estimate(self, obs: Observation | None) -> StateEstimate:
+        """A state for a step without an estimate: the last one's fridge one step on
+        through the model (the compressor as served, else as last sent; the house as its
+        forecast said), the battery not seen; before any, the fridge's prior."""
+        m = self.model
+        if self._seen is None:
+            half = 0.5 * (m.t_hi_c - m.t_lo_c)
+            return StateEstimate(t_fr_c=m.t_lo_c + half, t_fr_sd_c=half, e_bat_wh=NAN,
+                                 e_bat_sd_wh=NAN, t_fr_source=StateSource.PRIOR,
+                                 e_bat_source=StateSource.UNSEEN, t_fr_steps_unread=1,
+                                 e_bat_steps_unread=1)
+        _, fc, last = self._seen
+        served = None if obs is None else obs.served
+        on = (served.fridge_on if served is not None
+              else 0 if self._last is None else self._last[0].u_fr)
+        t_house = NAN if fc is None else float(fc.t_house_c[0])
+        t = (float(next_temperature_c(last.t_fr_c, on, t_house, m.fridge))
+             if math.isfinite(t_house) else last.t_fr_c)
+        return StateEstimate(t_fr_c=t, t_fr_sd_c=last.t_fr_sd_c, e_bat_wh=NAN,
+                             e_bat_sd_wh=NAN, t_fr_source=StateSource.MODEL,
+                             e_bat_source=StateSource.UNSEEN,
+                             t_fr_steps_unread=last.t_fr_steps_unread + 1,
+                             e_bat_steps_unread=last.e_bat_steps_unread + 1)
+
+    def _safe_default(self, fc: Forecast | None, n_repaired: int, estimate: StateEstimate,
                       said_pv_wh: float) -> Decision:
         """Secondary loads off, charge from any surplus, the compressor on
-        :func:`safe_cooling` of the estimated fridge (module docstring)."""
+        :func:`safe_cooling` of the estimated fridge (module docstring); without a
+        forecast, on the plain dead band and no PV counted on."""
         m = self.model
-        self._holding_safe = True
         t = estimate.t_fr_c
         # the latch is the last command sent, whichever controller sent it
         was_on = 0 if self._last is None else self._last[0].u_fr
-        t_house, pv = float(fc.t_house_c[0]), float(fc.pv_wh[0])
-        on = safe_cooling(t, was_on, t_house, m)
+        t_house, pv = (NAN, 0.0) if fc is None else (float(fc.t_house_c[0]),
+                                                     float(fc.pv_wh[0]))
+        on = (safe_cooling(t, was_on, t_house, m) if math.isfinite(t_house)
+              else thermostat(t, was_on, m.t_lo_c, m.t_hi_c))
         e_seen = estimate.e_bat_source in FRESH_SOURCES
         if on and e_seen:
             b = m.battery

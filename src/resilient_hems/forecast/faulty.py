@@ -1,6 +1,7 @@
 """Forecast faults: PV scaled away from the truth, holes (NaN blocks) and forecasts cut
-short. :class:`FaultyForecaster` wraps any forecaster; the supervisor must repair what it
-breaks."""
+short (:class:`FaultyForecaster`, ``[faults]``), which the supervisor must repair; and a
+forecaster that raises at chosen steps (:class:`RaisingForecaster`), which the loop must
+survive (``sim.loop``). Each wraps any forecaster."""
 
 from __future__ import annotations
 
@@ -40,3 +41,18 @@ class FaultyForecaster:
             arrays = [a[:cut] for a in arrays]
         clear = None if fc.pv_clearsky_wh is None else fc.pv_clearsky_wh[: len(arrays[0])]
         return Forecast(*arrays, pv_clearsky_wh=clear, time=fc.time)
+
+
+@dataclass(frozen=True)
+class RaisingForecaster:
+    """``forecaster``, except that the forecast of a step starting at one of the times
+    ``at`` raises ``RuntimeError(message)``: a forecaster that fails on chosen steps."""
+
+    forecaster: Forecaster
+    at: frozenset[pd.Timestamp]
+    message: str = "injected forecaster failure"
+
+    def forecast(self, now: pd.Timestamp, observation: Observation) -> Forecast:
+        if now in self.at:
+            raise RuntimeError(self.message)
+        return self.forecaster.forecast(now, observation)

@@ -14,20 +14,23 @@ import pandas as pd
 
 from resilient_hems.config import FaultConfig
 from resilient_hems.fault_streams import SENSOR_NOISE, SENSOR_STALE, fault_stream
-from resilient_hems.messages import Command, Observation
-from resilient_hems.sim.plant import Plant, PlantStep
+from resilient_hems.messages import Ack, Command, Observation
+from resilient_hems.sim.plant import Plant
 
 
 @dataclass
 class FaultySensors:
-    """A plant whose readings are noisy, frozen or missing; what it does is untouched."""
+    """A plant whose readings are noisy, frozen or missing; what it does is untouched.
+    A frozen spell lasts ``stale_steps`` steps of ``step_s`` seconds from the observation
+    it froze at, counted by the observations' times."""
 
     plant: Plant
     cfg: FaultConfig
     step_s: float
     _noise: np.random.Generator = field(init=False)
     _stale_rng: np.random.Generator = field(init=False)
-    _frozen: dict[str, tuple[float, int, int]] = field(default_factory=dict)
+    # per sensor: the value it froze at, when it froze and when it thaws
+    _frozen: dict[str, tuple[float, pd.Timestamp, pd.Timestamp]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._noise = fault_stream(self.cfg, SENSOR_NOISE)
@@ -41,7 +44,8 @@ class FaultySensors:
             t += rng.normal(0.0, c.sensor_noise_c)
         if c.sensor_noise_wh:
             e += rng.normal(0.0, c.sensor_noise_wh)
-        (t, t_age), (e, e_age) = self._stale("t_fr", t, obs.k), self._stale("e_bat", e, obs.k)
+        now = obs.time
+        (t, t_age), (e, e_age) = self._stale("t_fr", t, now), self._stale("e_bat", e, now)
         if rng.random() < c.sensor_dropout_rate:
             t = float("nan")
         if rng.random() < c.sensor_dropout_rate:
@@ -54,16 +58,17 @@ class FaultySensors:
         return replace(obs, t_fr_c=t, e_bat_wh=e, t_fr_age_s=t_age, e_bat_age_s=e_age,
                        served=served)
 
-    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
+    def apply(self, command: Command, now: pd.Timestamp) -> Ack:
         return self.plant.apply(command, now)
 
-    def _stale(self, name: str, value: float, k: int) -> tuple[float, float]:
-        """A frozen sensor repeats the reading it froze at; its age grows."""
+    def _stale(self, name: str, value: float, now: pd.Timestamp) -> tuple[float, float]:
+        """A frozen sensor repeats the reading it froze at; its age grows [s]."""
         if name in self._frozen:
             frozen_value, since, until = self._frozen[name]
-            if k < until:
-                return frozen_value, (k - since) * self.step_s
+            if now < until:
+                return frozen_value, (now - since).total_seconds()
             del self._frozen[name]
         if self._stale_rng.random() < self.cfg.sensor_stale_rate:
-            self._frozen[name] = (value, k, k + self.cfg.stale_steps)
+            spell = pd.Timedelta(seconds=self.cfg.stale_steps * self.step_s)
+            self._frozen[name] = (value, now, now + spell)
         return value, 0.0

@@ -1,5 +1,20 @@
 """The plant: the simulated truth that applied commands act on, paper eqs. (13)-(17).
 
+The contract (:class:`Plant`) is one a real house can keep: ``observe(now)`` gives the
+readings at a step's start (``messages.Observation``, keyed by time, with what was served
+over the step before), ``apply(command, now)`` hands over the step's command and returns
+only its receipt (``messages.Ack``); what the command did arrives in the next observation.
+The simulated house's receipt (:class:`SimulatedAck`) also carries the step's truth
+(:class:`PlantStep`) for the simulation-only columns of the step record; the loop gives it
+to the record and to nothing on the controller side.
+
+A command is a lease (``Command.expires_at``): the simulated house holds the last command
+it received and carries it out at every step that starts before it expires; from then on,
+until a new one arrives, it follows its own rule, as a device that stops hearing from its
+controller does: the fridge on its own dead-band thermostat (the baseline's rule,
+``control.baseline.thermostat``, on the fridge's band and its true temperature), the
+secondary circuit shed, the charge controller charging at its normal rate.
+
 Three choices the paper leaves open are made here and documented in REPRODUCTION.md:
 
 * The battery sits on the DC bus, so whenever the house draws more than PV delivers the
@@ -32,8 +47,9 @@ import numpy as np
 import pandas as pd
 
 from resilient_hems.config import ScenarioConfig, Shortfall
+from resilient_hems.control.baseline import thermostat
 from resilient_hems.exogenous import Exogenous
-from resilient_hems.messages import Command, Observation, Served
+from resilient_hems.messages import Ack, Command, GridStatus, Observation, Served
 from resilient_hems.models.battery import (
     BatteryParams,
     battery_params,
@@ -48,12 +64,16 @@ from resilient_hems.models.fridge import FridgeDynamics, fridge_dynamics, next_t
 @dataclass(frozen=True)
 class PlantParams:
     """Everything the plant needs for one step: the same component parameter objects the
-    controller model holds, the inverter and the shortfall rule."""
+    controller model holds, the inverter, the shortfall rule, the band of the fridge's own
+    thermostat [degC] and the step's length [s]."""
 
     fridge: FridgeDynamics
     battery: BatteryParams  # normal charge limit per step; fast = x_bat times it
     eta_inverter: float
     shortfall: Shortfall
+    t_low_c: float  # the fridge's own thermostat: off at or below [degC]
+    t_high_c: float  # on at or above [degC]
+    step_s: float
 
 
 def plant_params(cfg: ScenarioConfig) -> PlantParams:
@@ -64,6 +84,9 @@ def plant_params(cfg: ScenarioConfig) -> PlantParams:
         battery=battery_params(cfg.battery, step),
         eta_inverter=cfg.inverter.efficiency,
         shortfall=cfg.simulation.shortfall,
+        t_low_c=cfg.fridge.t_low_c,
+        t_high_c=cfg.fridge.t_high_c,
+        step_s=step,
     )
 
 
@@ -87,8 +110,10 @@ class StepResult:
 
 @dataclass(frozen=True)
 class PlantStep:
-    """What one step did to the house: its true state at the start, the step's exogenous
-    inputs and the result; ``fridge_energy_wh`` is the energy the compressor drew."""
+    """The simulator's truth of one step (what no house can report at once): its true
+    state at the start, the step's exogenous inputs and the result; ``fridge_energy_wh``
+    is the energy the compressor drew; ``command``, what the house carried out: the
+    command it held, or its own rule's (``own_rule`` 1: the one it held had expired)."""
 
     t_fr_c: float
     e_bat_wh: float
@@ -97,17 +122,29 @@ class PlantStep:
     secondary_demand_wh: float
     fridge_energy_wh: float
     result: StepResult
+    command: Command
+    own_rule: int = 0
+
+
+@dataclass(frozen=True)
+class SimulatedAck(Ack):
+    """The simulated house's receipt: an :class:`~resilient_hems.messages.Ack` that also
+    carries the step's truth, for the simulation-only columns of the step record only."""
+
+    truth: PlantStep | None = None
 
 
 class Plant(Protocol):
     """A house the loop can run: the simulated one here, a real one behind MQTT later."""
 
     def observe(self, now: pd.Timestamp) -> Observation:
-        """The measurements at the start of the step beginning at ``now``."""
+        """The measurements at the start of the step beginning at ``now``, and what was
+        served over the step before."""
         ...
 
-    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
-        """Carry out ``command`` over the step beginning at ``now``; what was served."""
+    def apply(self, command: Command, now: pd.Timestamp) -> Ack:
+        """Hand ``command`` to the house for the step beginning at ``now``; its receipt
+        (what the command did arrives in the next observation)."""
         ...
 
 
@@ -116,7 +153,12 @@ FULL_TOL_WH = 1e-6
 
 
 class SimulatedPlant:
-    """The plant model driven by the exogenous truth; its sensors read the true state."""
+    """The plant model driven by the exogenous truth; its sensors read the true state, its
+    thermometer the house's indoor air, its PV meter the PV potential; the grid is down.
+
+    :meth:`apply` is :meth:`send` (the house takes the command) then :meth:`run_step`
+    (the step passes under what the house holds): a simulation's time moves as the loop
+    goes. A caller that sends nothing in a step calls :meth:`run_step` alone."""
 
     def __init__(self, params: PlantParams, exo: Exogenous, t_fr0_c: float, e_bat0_wh: float,
                  door_gain_c: np.ndarray | None = None):
@@ -125,6 +167,8 @@ class SimulatedPlant:
         self.t_fr_c, self.e_bat_wh = t_fr0_c, e_bat0_wh
         self._k = 0
         self._served: Served | None = None
+        self._held: Command | None = None  # the last command received (None: none yet)
+        self._to_w = 3600.0 / params.step_s  # Wh per step -> W
 
     @classmethod
     def of(cls, cfg: ScenarioConfig, exo: Exogenous) -> SimulatedPlant:
@@ -139,22 +183,50 @@ class SimulatedPlant:
         return k
 
     def observe(self, now: pd.Timestamp) -> Observation:
-        k = self._step(now)
+        k, exo = self._step(now), self.exo
+        pv_last = exo.pv_wh[k - 1] if k else float("nan")
         return Observation(k=k, time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
-                           pv_last_wh=self.exo.pv_wh[k - 1] if k else float("nan"),
-                           served=self._served)
+                           pv_last_wh=pv_last, served=self._served, grid=GridStatus.DOWN,
+                           t_house_c=float(exo.t_house_c[k]),
+                           pv_w=float(pv_last) * self._to_w)
 
-    def apply(self, command: Command, now: pd.Timestamp) -> PlantStep:
+    def apply(self, command: Command, now: pd.Timestamp) -> SimulatedAck:
+        """:meth:`send`, then :meth:`run_step`: the receipt, with the step's truth."""
+        self.send(command, now)
+        return SimulatedAck(command, now, truth=self.run_step(now))
+
+    def send(self, command: Command, now: pd.Timestamp) -> Ack:
+        """The house takes ``command`` (sent at ``now``) and holds it until a newer one."""
+        self._held = command
+        return Ack(command, now)
+
+    def run_step(self, now: pd.Timestamp) -> PlantStep:
+        """The step beginning at ``now`` passes: under the command held, if it has not
+        expired by ``now``, else under the house's own rule (:meth:`own_rule`)."""
         k, exo, p = self._step(now), self.exo, self.params
-        res = plant_step(self.t_fr_c, self.e_bat_wh, command, exo.pv_wh[k], exo.t_house_c[k],
+        cmd, own = self._held, 0
+        if cmd is None or (cmd.expires_at is not None and now >= cmd.expires_at):
+            cmd, own = self.own_rule(), 1
+        res = plant_step(self.t_fr_c, self.e_bat_wh, cmd, exo.pv_wh[k], exo.t_house_c[k],
                          exo.secondary_wh[k], p, self.door_gain_c[k])
         done = PlantStep(t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh, t_house_c=exo.t_house_c[k],
                          pv_potential_wh=exo.pv_wh[k], secondary_demand_wh=exo.secondary_wh[k],
-                         fridge_energy_wh=res.fridge_on * p.fridge.energy_on_wh, result=res)
+                         fridge_energy_wh=res.fridge_on * p.fridge.energy_on_wh, result=res,
+                         command=cmd, own_rule=own)
         self.t_fr_c, self.e_bat_wh, self._k = res.t_fr_c, res.e_bat_wh, k + 1
         self._served = Served(res.fridge_on, res.secondary_on, res.charge_wh, res.discharge_wh,
                               battery_full=res.e_bat_wh >= p.battery.e_hi_wh - FULL_TOL_WH)
         return done
+
+    def own_rule(self) -> Command:
+        """What the house does with no command in force: the fridge on its own dead-band
+        thermostat (the baseline's rule on the fridge's band, from its true temperature and
+        whether the compressor ran the step before), the secondary circuit shed, normal
+        charging from any surplus."""
+        p = self.params
+        was_on = 0 if self._served is None else self._served.fridge_on
+        return Command(u_fr=thermostat(self.t_fr_c, was_on, p.t_low_c, p.t_high_c), u_s=0,
+                       charge=1, rate=1.0, discharge=1)
 
 
 def _served(cmd: Command, secondary_wh: float, p: PlantParams) -> tuple[int, int, float]:

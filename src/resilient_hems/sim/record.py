@@ -1,20 +1,28 @@
 """The step record: one row per simulated step, the schema every run is written in and every
 metric is computed from, and the sinks that keep the rows (an in-memory frame, a Parquet
-file that grows as the run goes).
+dataset that grows as the run goes, in bounded memory).
 
 The schema is :class:`Col`: a column's name carries its unit (``_c``, ``_wh``, ``_s``; no
 suffix: a 0/1 flag, a count or a label), and :data:`DTYPES` its type. ``t_fr_c`` and
 ``e_bat_wh`` are the true state at the step's start, ``measured_*`` what the controller was
 given, ``cmd_*`` what it commanded, ``plant_*`` what the plant did, ``*_next_*`` the state
 at the step's end, ``est_*`` the estimator's state (mean and standard deviation) the
-controller planned from, and ``forecast_pv_*h_wh`` the forecaster's PV, as it said it
-before any repair, for the step ending 1, 6 and 24 h after the step's start (NaN where the
-forecast did not reach or had a hole).
+controller planned from, ``forecast_pv_*h_wh`` the forecaster's PV, as it said it before
+any repair, for the step ending 1, 6 and 24 h after the step's start (NaN where the
+forecast did not reach or had a hole), and ``step_error`` what made the step take the
+safe default when its forecast, estimate or decision raised or passed its deadline.
+
+The columns of :data:`SIM_ONLY` are the simulator's truth (``sim.plant.PlantStep``, which
+the simulated house's receipt carries for this record alone): no house knows them at the
+step (a real one reports what it served a step later, in ``Observation.served``), and a
+plant without a simulator records them as NaN (flags: -1, unknown). Nothing on the
+controller side reads them.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
@@ -22,8 +30,8 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from resilient_hems.messages import Decision, Forecast, Observation, StateEstimate
-from resilient_hems.sim.plant import PlantStep
+from resilient_hems.messages import Command, Decision, Forecast, Observation, StateEstimate
+from resilient_hems.sim.plant import PlantStep, StepResult
 
 
 class Col(StrEnum):
@@ -69,11 +77,17 @@ class Col(StrEnum):
     FORECAST_PV_1H_WH = "forecast_pv_1h_wh"  # PV forecast for the step ending 1 h on [Wh]
     FORECAST_PV_6H_WH = "forecast_pv_6h_wh"
     FORECAST_PV_24H_WH = "forecast_pv_24h_wh"
+    # 1: the house followed its own rule, the command it held having expired (sim/plant.py)
+    PLANT_OWN_RULE = "plant_own_rule"
+    # "": the step's forecast, estimate and decision ran in time; else the part that failed
+    # and why ("forecast: ValueError: ...", "deadline: ..."), and the step took the safe default
+    STEP_ERROR = "step_error"
 
 
 _INT = {Col.CMD_U_FR, Col.CMD_U_S, Col.CMD_CHARGE, Col.CMD_DISCHARGE, Col.PLANT_FRIDGE_ON,
-        Col.PLANT_SECONDARY_ON, Col.PLANT_SHORTFALL, Col.PLANT_FRIDGE_POWER_AVAILABLE}
-_TEXT = {Col.SOURCE, Col.SOLVE_STATUS}
+        Col.PLANT_SECONDARY_ON, Col.PLANT_SHORTFALL, Col.PLANT_FRIDGE_POWER_AVAILABLE,
+        Col.PLANT_OWN_RULE}
+_TEXT = {Col.SOURCE, Col.SOLVE_STATUS, Col.STEP_ERROR}
 DTYPES: dict[Col, str] = {
     c: "string" if c in _TEXT else "int64" if c in _INT else "float64" for c in Col
 }
@@ -88,6 +102,31 @@ MAY_BE_NAN = (Col.OBJECTIVE, Col.SOLVE_GAP, Col.MEASURED_T_FR_C, Col.MEASURED_E_
 """Columns in which NaN (or inf) is a value (no plan, no reading, no estimate of a battery
 never seen, a forecast that did not reach), not a defect."""
 
+SIM_ONLY = (Col.T_FR_C, Col.E_BAT_WH, Col.T_HOUSE_C, Col.PV_POTENTIAL_WH,
+            Col.SECONDARY_DEMAND_WH, Col.PLANT_FRIDGE_ON, Col.PLANT_SECONDARY_ON,
+            Col.PLANT_SHORTFALL, Col.PLANT_FRIDGE_POWER_AVAILABLE, Col.PLANT_HOUSE_LOAD_WH,
+            Col.PLANT_PV_USED_WH, Col.PLANT_PV_SPILLED_WH, Col.PLANT_CHARGE_WH,
+            Col.PLANT_DISCHARGE_WH, Col.T_FR_NEXT_C, Col.E_BAT_NEXT_WH, Col.SECONDARY_SERVED_WH,
+            Col.FRIDGE_ENERGY_WH, Col.PLANT_OWN_RULE)
+"""The simulation-only columns: the simulator's truth of the step (module docstring)."""
+
+UNKNOWN_FLAG = -1
+"""A simulation-only flag of a plant without a simulator: not known."""
+
+_NAN = float("nan")
+NO_TRUTH = PlantStep(
+    t_fr_c=_NAN, e_bat_wh=_NAN, t_house_c=_NAN, pv_potential_wh=_NAN,
+    secondary_demand_wh=_NAN, fridge_energy_wh=_NAN,
+    result=StepResult(t_fr_c=_NAN, e_bat_wh=_NAN, fridge_on=UNKNOWN_FLAG,
+                      secondary_on=UNKNOWN_FLAG, shortfall=UNKNOWN_FLAG,
+                      fridge_power_available=UNKNOWN_FLAG, house_load_wh=_NAN,
+                      pv_used_wh=_NAN, pv_spilled_wh=_NAN, charge_wh=_NAN, discharge_wh=_NAN),
+    command=Command(u_fr=UNKNOWN_FLAG, u_s=UNKNOWN_FLAG), own_rule=UNKNOWN_FLAG)
+"""The simulation-only values of a step whose plant has no simulator's truth."""
+
+NO_PV_FORECAST = (_NAN,) * len(FORECAST_LEADS_H)
+"""The recorded PV forecast of a step without a forecast (its forecaster raised)."""
+
 StepRecord = tuple[Any, ...]
 """One row: the values of :class:`Col`'s columns, in order."""
 
@@ -100,13 +139,19 @@ def pv_at_leads(forecast: Forecast, step_s: int) -> tuple[float, ...]:
                  for h in FORECAST_LEADS_H)
 
 
-def step_record(obs: Observation, estimate: StateEstimate, pv_forecast: tuple[float, ...],
-                decision: Decision, step: PlantStep) -> StepRecord:
-    """The row of one step; ``pv_forecast``: the forecast's PV at the recorded leads
-    (:func:`pv_at_leads`)."""
-    cmd, res = decision.command, step.result
+def step_record(obs: Observation | None, estimate: StateEstimate,
+                pv_forecast: tuple[float, ...], decision: Decision, step: PlantStep | None,
+                error: str = "") -> StepRecord:
+    """The row of one step; ``obs``: None when the plant's observe raised (no reading);
+    ``pv_forecast``: the forecast's PV at the recorded leads (:func:`pv_at_leads`,
+    :data:`NO_PV_FORECAST`); ``step``: the simulator's truth (None: a plant without one,
+    :data:`NO_TRUTH`); ``error``: what made the step fail (``Col.STEP_ERROR``)."""
+    cmd = decision.command
+    step = NO_TRUTH if step is None else step
+    res = step.result
+    t_read, e_read = (_NAN, _NAN) if obs is None else (obs.t_fr_c, obs.e_bat_wh)
     return (
-        step.t_fr_c, step.e_bat_wh, step.t_house_c, obs.t_fr_c, obs.e_bat_wh,
+        step.t_fr_c, step.e_bat_wh, step.t_house_c, t_read, e_read,
         float(decision.estimated_state), float(decision.forecast_repaired),
         step.pv_potential_wh, step.secondary_demand_wh,
         cmd.u_fr, cmd.u_s, cmd.charge, cmd.discharge, cmd.rate,
@@ -117,7 +162,7 @@ def step_record(obs: Observation, estimate: StateEstimate, pv_forecast: tuple[fl
         res.pv_spilled_wh, res.charge_wh, res.discharge_wh, res.t_fr_c, res.e_bat_wh,
         res.secondary_on * step.secondary_demand_wh, step.fridge_energy_wh,
         estimate.t_fr_c, estimate.t_fr_sd_c, estimate.e_bat_wh, estimate.e_bat_sd_wh,
-        *pv_forecast,
+        *pv_forecast, step.own_rule, error,
     )
 
 
@@ -153,6 +198,12 @@ class Sink(Protocol):
     def close(self) -> None: ...
 
 
+class RunSink(Sink, Protocol):
+    """A sink that gives the run's time series back (:meth:`frame`)."""
+
+    def frame(self) -> pd.DataFrame: ...
+
+
 class FrameSink:
     """Keeps the rows in memory; :meth:`frame` is the run's time series."""
 
@@ -171,33 +222,68 @@ class FrameSink:
         return records_frame(self.times, self.rows)
 
 
-class ParquetSink(FrameSink):
+_PART = re.compile(r"part-(\d+)\.parquet")
+
+
+def next_part_number(folder: Path) -> int:
+    """One more than the highest ``part-NNNNN.parquet`` in ``folder`` (0: none)."""
+    if not folder.is_dir():
+        return 0
+    numbers = [int(m.group(1)) for p in folder.iterdir() if (m := _PART.fullmatch(p.name))]
+    return max(numbers, default=-1) + 1
+
+
+class ParquetSink:
     """Writes the rows as a Parquet dataset (a folder of part files of ``every`` steps each,
     ``part-00000.parquet``, ...) as the run goes: each part is complete on disk (written
     under a temporary name, then renamed), so a run that dies keeps every finished part and
-    ``pandas.read_parquet(folder)`` reads them back in order. The rows also stay in memory
-    (:meth:`frame`); ``close`` writes the last, shorter part."""
+    ``pandas.read_parquet(folder)`` reads them back in order. ``close`` writes the last,
+    shorter part.
+
+    Memory is bounded: it holds only the rows of the part being filled (:attr:`held`, at
+    most ``every``); :meth:`frame` reads its own parts back. A sink on a folder that holds
+    parts already (a run restarted into it) numbers its parts after the highest there, so
+    it never overwrites one and the folder reads back in the order the rows came."""
 
     def __init__(self, folder: Path, every: int = 144):
-        super().__init__()
+        if every < 1:
+            raise ValueError(f"a part holds at least one row, not every={every}")
         self.folder, self.every = Path(folder), every
-        self._written = 0
-        self._parts = 0
+        self._times: list[pd.Timestamp] = []
+        self._rows: list[StepRecord] = []
+        self._next = next_part_number(self.folder)
+        self.parts: list[Path] = []  # the parts this sink wrote, in order
+
+    @property
+    def held(self) -> int:
+        """Rows held in memory, not yet in a part."""
+        return len(self._rows)
 
     def append(self, time: pd.Timestamp, record: StepRecord) -> None:
-        super().append(time, record)
-        if len(self.rows) - self._written >= self.every:
+        self._times.append(time)
+        self._rows.append(record)
+        if len(self._rows) >= self.every:
             self._flush()
 
     def _flush(self) -> None:
-        part = records_frame(self.times[self._written:], self.rows[self._written:])
+        part = records_frame(self._times, self._rows)
         self.folder.mkdir(parents=True, exist_ok=True)
-        final = self.folder / f"part-{self._parts:05d}.parquet"
+        final = self.folder / f"part-{self._next:05d}.parquet"
         tmp = final.with_name(f".{final.name}.tmp")
         part.to_parquet(tmp, engine="pyarrow")
         os.replace(tmp, final)
-        self._written, self._parts = len(self.rows), self._parts + 1
+        self.parts.append(final)
+        self._next += 1
+        self._times, self._rows = [], []
 
     def close(self) -> None:
-        if len(self.rows) > self._written:
+        if self._rows:
             self._flush()
+
+    def frame(self) -> pd.DataFrame:
+        """The rows this sink was given, in order: its parts read back, then any rows not
+        yet written."""
+        frames = [pd.read_parquet(p, engine="pyarrow") for p in self.parts]
+        if self._rows or not frames:
+            frames.append(records_frame(self._times, self._rows))
+        return frames[0] if len(frames) == 1 else pd.concat(frames)
