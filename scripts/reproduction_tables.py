@@ -5,6 +5,8 @@ no number in it is typed by hand (issue 18, item 13).
                                                                # hems sizing (about 1 min)
     python scripts/reproduction_tables.py --resilience DIR     # also the year's table, from
                                                                # a finished hems resilience
+                                                               # (its rows, summarised by
+                                                               # this tree's rules)
     python scripts/reproduction_tables.py --forecast-error DIR --sensing DIR
                                                                # the studies of issue 19
     python scripts/reproduction_tables.py --check              # exit 1 if the file differs
@@ -31,6 +33,7 @@ from resilient_hems.studies.reproduction_doc import (
     render_blocks,
     replace_blocks,
 )
+from resilient_hems.studies.resilience_results import read_windows, size_table
 from resilient_hems.studies.sizing import run_sizing
 
 DOCUMENT = Path(__file__).resolve().parents[1] / "REPRODUCTION.md"
@@ -38,6 +41,20 @@ DOCUMENT = Path(__file__).resolve().parents[1] / "REPRODUCTION.md"
 
 def _load(folder: Path | None, name: str) -> dict | None:
     return None if folder is None else json.loads((folder / name).read_text())
+
+
+def _resilience(folder: Path | None) -> dict | None:
+    """A finished year study's summary with its per-size table made again from its stored
+    rows by this tree's rules (``resilience_results.size_table``: the rows' metrics are the
+    runs', a summary.json the rules of the code that wrote it)."""
+    summary = _load(folder, "summary.json")
+    if summary is None:
+        return None
+    study = summary["study"]
+    summary["sizes"] = size_table(read_windows(folder / "windows.parquet"),
+                                  [s["size"] for s in study["sizes"]], study["controllers"],
+                                  study["tolerance_h"])
+    return summary
 
 
 def main() -> int:
@@ -58,7 +75,7 @@ def main() -> int:
         if sizing is None:
             sizing = run_sizing(ScenarioConfig(), Path(tmp) / "sizing",
                                 controllers=SIZING_CONTROLLERS)
-    blocks = render_blocks(repro, sizing, _load(args.resilience, "summary.json"),
+    blocks = render_blocks(repro, sizing, _resilience(args.resilience),
                            _load(args.forecast_error, "forecast_error.json"),
                            _load(args.sensing, "sensing.json"))
     old = DOCUMENT.read_text()
