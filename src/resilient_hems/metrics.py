@@ -41,6 +41,18 @@ def _percentiles(name: str, x: np.ndarray) -> dict[str, float]:
     return {f"{name}_{k}": float(f(x)) if x.size else 0.0 for k, f in stats.items()}
 
 
+def fridge_needs(ts: pd.DataFrame, t_high_c: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of the records ``ts``: whether the fridge needed power (its controller asked
+    for it, ``cmd_u_fr``, or it began the step above the band, ``t_fr_c > t_high_c`` [degC])
+    and whether it needed power and did not get it: the compressor was not known to be
+    powered (``plant_fridge_on`` other than 1: off, or -1, unknown, from a plant that reports
+    no truth), erring towards "not served". The one definition of the metric and of
+    ``hems survival``'s fridge time."""
+    needed = (ts[Col.CMD_U_FR.value].to_numpy() == 1) | (
+        ts[Col.T_FR_C.value].to_numpy() > t_high_c)
+    return needed, needed & (ts[Col.PLANT_FRIDGE_ON.value].to_numpy() != 1)
+
+
 def run_metrics(
     ts: pd.DataFrame, step_s: float, t_low_c: float, t_high_c: float, days: float | None = None,
     food: FoodSafetyRules = DEFAULT_RULES,
@@ -59,9 +71,7 @@ def run_metrics(
     below = np.clip(t_low_c - t_next, 0, None)
     above = np.clip(t_next - t_high_c, 0, None)
     violating = (below > 0) | (above > 0)
-    fridge_on = col(Col.PLANT_FRIDGE_ON)
-    needed = (col(Col.CMD_U_FR) == 1) | (col(Col.T_FR_C) > t_high_c)
-    not_served = needed & (fridge_on == 0)
+    needed, not_served = fridge_needs(ts, t_high_c)
     wanted = col(Col.SECONDARY_DEMAND_WH) > 0
     s_on = col(Col.PLANT_SECONDARY_ON) == 1
     n_wanted = int(wanted.sum())
@@ -113,7 +123,8 @@ def run_metrics(
         "solve_gap_median": float(np.median(gaps)) if gaps.size else 0.0,
         "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
         **food_safety_metrics(pd.DatetimeIndex(ts.index), col(Col.T_FR_C), t_next, needed,
-                              fridge_on == 1, col(Col.PLANT_FRIDGE_POWER_AVAILABLE) == 1,
+                              col(Col.PLANT_FRIDGE_ON) == 1,
+                              col(Col.PLANT_FRIDGE_POWER_AVAILABLE) == 1,
                               step_s, t_high_c, food),
         "food_temperature_source": "plant",
     }

@@ -143,6 +143,14 @@ def test_the_survival_times_of_one_run():
     assert t["food_safe_cdc_h"] == 8.0 and math.isnan(t["food_unsafe_after_cdc_h"])
 
 
+def test_a_compressor_not_known_to_be_powered_counts_as_not_served():
+    """A plant that reports no truth records -1 (unknown) in ``plant_fridge_on``: the fridge
+    time errs towards "not served" (``metrics.fridge_needs``, the metric's definition too)."""
+    ts, m = _run(48, not_served=set(), unpowered=set(), warm=set())
+    ts.iloc[12, ts.columns.get_loc(Col.PLANT_FRIDGE_ON.value)] = -1
+    assert sv.survival_times(ts, m, 600.0, 4.0)["fridge_served_h"] == 2.0
+
+
 def test_an_outage_of_exactly_the_cdc_limit_is_not_survived():
     # 4 h without power from the start: CDC ("4 h or more") fails at 4 h, so the longest
     # outage it proves safe is one step shorter, and a 4-h outage is not survived

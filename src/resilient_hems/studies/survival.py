@@ -58,8 +58,8 @@ import pyarrow as pa
 from numpy.typing import ArrayLike
 
 from resilient_hems.config import ConfigError, ScenarioConfig, to_toml
+from resilient_hems.metrics import fridge_needs
 from resilient_hems.results import write_json
-from resilient_hems.sim.record import Col
 from resilient_hems.studies.engine import (
     Engine,
     Notes,
@@ -246,16 +246,6 @@ def make_tasks(spec: SurvivalSpec, base: ScenarioConfig, weather: pd.DataFrame,
 # -- one run's survival times --------------------------------------------------------------------
 
 
-def fridge_not_served(ts: pd.DataFrame, t_high_c: float) -> np.ndarray:
-    """Steps in which the fridge needed power and got none (``metrics``' definition: it
-    needed power when its controller asked for it, ``cmd_u_fr``, or when it began the step
-    above the band, ``t_fr_c > t_high_c`` [°C]; it got none when the compressor was not
-    powered, ``plant_fridge_on``)."""
-    needed = (ts[Col.CMD_U_FR.value].to_numpy() == 1) | (
-        ts[Col.T_FR_C.value].to_numpy(dtype=float) > t_high_c)
-    return needed & (ts[Col.PLANT_FRIDGE_ON.value].to_numpy() == 0)
-
-
 def _rule_times(metrics: dict[str, Any], rule: str, start: pd.Timestamp, step_s: float,
                 run_h: float) -> tuple[float, float]:
     """(the longest outage rule ``rule`` proves safe, its failure time) [h] from the start;
@@ -289,7 +279,7 @@ def survival_times(ts: pd.DataFrame, metrics: dict[str, Any], step_s: float,
                 "fridge_first_not_served": None, "food_unsafe_after_usda_h": math.nan,
                 "food_unsafe_after_cdc_h": math.nan}
     start = pd.Timestamp(ts.index[0])
-    missed = np.flatnonzero(fridge_not_served(ts, t_high_c))
+    missed = np.flatnonzero(fridge_needs(ts, t_high_c)[1])
     out: dict[str, Any] = {"run_h": run_h}
     if missed.size:
         first = pd.Timestamp(ts.index[missed[0]])
