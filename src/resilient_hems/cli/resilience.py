@@ -98,6 +98,38 @@ def parse_sizes(sizes: str, panels: str, strings: str) -> tuple[System, ...]:
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
+def print_cheapest(answer: dict[str, Any] | None, failed: str,
+                   runners_up: bool = True) -> None:
+    """A study's cheapest-size answer (``resilience_results.cheapest_answer``; None: no
+    target asked for): per controller the size, or the best on the grid; the sizes left out
+    for their ``failed`` tasks (the study's word for them); with ``runners_up``, the next
+    cheapest sizes meeting the target; the cost saved against the reference."""
+    if answer is None:
+        return
+    metric = answer["metric"]
+    out_console.print(f"cheapest size meeting {answer['target']}:")
+    for controller, a in answer["answers"].items():
+        if a["size"] is None:
+            best = a.get("best_on_grid")
+            text = "none on the grid" + (
+                f" (best: {best['size']}, ${best['cost_usd']:.0f}, {metric} = "
+                f"{best[metric]:.3f})" if best else "")
+        else:
+            ups = ", ".join(f"{r['size']} ${r['cost_usd']:.0f} ({r[metric]:.3f})"
+                            for r in a["runners_up"]) if runners_up else ""
+            text = (f"{a['size']} at ${a['cost_usd']:.0f} ({metric} = {a[metric]:.3f})"
+                    + (f"; runners-up: {ups}" if ups else ""))
+        if a["sizes_with_errors"]:
+            text += f"; not considered (failed {failed}): {', '.join(a['sizes_with_errors'])}"
+        out_console.print(f"  {controller:>10}: {text}")
+    if answer.get("cost_saved_usd") is not None:
+        out_console.print(f"  cost saved by {answer['controller']} against "
+                          f"{answer['reference']}: ${answer['cost_saved_usd']:.0f}")
+    elif answer.get("cost_saved_more_than_usd") is not None:
+        out_console.print(f"  cost saved by {answer['controller']} against "
+                          f"{answer['reference']}: more than "
+                          f"${answer['cost_saved_more_than_usd']:.0f}")
+
 
 def print_summary(summary: dict[str, Any]) -> None:
     """The per-size table and, if asked, the cheapest sizes."""
@@ -130,32 +162,7 @@ def print_summary(summary: dict[str, Any]) -> None:
             "-" if w is None else w["start"][:10],
         )
     out_console.print(table)
-    answer = summary.get("cheapest")
-    if answer is None:
-        return
-    out_console.print(f"cheapest size meeting {answer['target']}:")
-    for controller, a in answer["answers"].items():
-        metric = answer["metric"]
-        if a["size"] is None:
-            best = a.get("best_on_grid")
-            text = "none on the grid" + (
-                f" (best: {best['size']}, ${best['cost_usd']:.0f}, {metric} = "
-                f"{best[metric]:.3f})" if best else "")
-        else:
-            ups = ", ".join(f"{r['size']} ${r['cost_usd']:.0f} ({r[metric]:.3f})"
-                            for r in a["runners_up"])
-            text = (f"{a['size']} at ${a['cost_usd']:.0f} ({metric} = {a[metric]:.3f})"
-                    + (f"; runners-up: {ups}" if ups else ""))
-        if a["sizes_with_errors"]:
-            text += f"; not considered (failed windows): {', '.join(a['sizes_with_errors'])}"
-        out_console.print(f"  {controller:>10}: {text}")
-    if answer.get("cost_saved_usd") is not None:
-        out_console.print(f"  cost saved by {answer['controller']} against "
-                          f"{answer['reference']}: ${answer['cost_saved_usd']:.0f}")
-    elif answer.get("cost_saved_more_than_usd") is not None:
-        out_console.print(f"  cost saved by {answer['controller']} against "
-                          f"{answer['reference']}: more than "
-                          f"${answer['cost_saved_more_than_usd']:.0f}")
+    print_cheapest(summary.get("cheapest"), failed="windows")
 
 
 @contextmanager

@@ -33,7 +33,13 @@ from resilient_hems.cli.common import (
     target_controller,
     user_errors,
 )
-from resilient_hems.cli.resilience import interruptible, parse_sizes, run_study, said_done
+from resilient_hems.cli.resilience import (
+    interruptible,
+    parse_sizes,
+    print_cheapest,
+    run_study,
+    said_done,
+)
 from resilient_hems.config import load_config
 from resilient_hems.systems import PAPER_SIZES
 
@@ -80,29 +86,7 @@ def print_survival(summary: dict[str, Any]) -> None:
                       "/".join(_hours(e[k]) for k in ("resilience_h_min", "resilience_h_mean",
                                                        "resilience_h_max")), *cells)
     out_console.print(table)
-    answer = summary.get("cheapest")
-    if answer is None:
-        return
-    metric = answer["metric"]
-    out_console.print(f"cheapest size meeting {answer['target']}:")
-    for controller, a in answer["answers"].items():
-        if a["size"] is None:
-            best = a.get("best_on_grid")
-            text = "none on the grid" + (
-                f" (best: {best['size']}, ${best['cost_usd']:.0f}, {metric} = "
-                f"{best[metric]:.3f})" if best else "")
-        else:
-            text = f"{a['size']} at ${a['cost_usd']:.0f} ({metric} = {a[metric]:.3f})"
-        if a["sizes_with_errors"]:
-            text += f"; not considered (failed tasks): {', '.join(a['sizes_with_errors'])}"
-        out_console.print(f"  {controller:>10}: {text}")
-    if answer.get("cost_saved_usd") is not None:
-        out_console.print(f"  cost saved by {answer['controller']} against "
-                          f"{answer['reference']}: ${answer['cost_saved_usd']:.0f}")
-    elif answer.get("cost_saved_more_than_usd") is not None:
-        out_console.print(f"  cost saved by {answer['controller']} against "
-                          f"{answer['reference']}: more than "
-                          f"${answer['cost_saved_more_than_usd']:.0f}")
+    print_cheapest(summary.get("cheapest"), failed="tasks", runners_up=False)
 
 
 @app.command("survival")

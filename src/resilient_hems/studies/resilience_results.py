@@ -96,7 +96,10 @@ class Target:
 
 
 _EXAMPLE = "write METRIC OP NUMBER, e.g. fridge_ok>=0.95"
-_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+NUMBER = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+"""A number as a target writes it (a regular expression): digits, a point, an exponent."""
+
+_NUMBER_RE = re.compile(NUMBER)
 
 
 def parse_comparison(text: str, rest: str, after: str, metric: str,

@@ -63,7 +63,6 @@ from resilient_hems.studies.engine import (
     task_row,
 )
 from resilient_hems.studies.forecast_error import (
-    FOOD,
     METRICS,
     group_stats,
     json_rows,
@@ -75,6 +74,7 @@ from resilient_hems.studies.resilience import (
     task_key,
     weather_sha256,
 )
+from resilient_hems.studies.resilience_results import FOOD
 from resilient_hems.studies.scenario import Scenario, Sections, run_scenario, scenario_or_error
 from resilient_hems.studies.store import study_row_types
 

@@ -78,13 +78,14 @@ from resilient_hems.studies.resilience import (
     weather_sha256,
     window_layer,
 )
-from resilient_hems.studies.resilience_results import TARGET_METRICS as YEAR_METRICS
 from resilient_hems.studies.resilience_results import (
+    NUMBER,
     Target,
     TargetError,
     cheapest_answer,
     parse_comparison,
 )
+from resilient_hems.studies.resilience_results import TARGET_METRICS as YEAR_METRICS
 from resilient_hems.studies.scenario import Scenario, run_scenario, scenario_or_error
 from resilient_hems.studies.store import read_rows, study_row_types
 from resilient_hems.systems import PAPER_SIZES, System
@@ -438,8 +439,7 @@ TARGET_METRICS: dict[str, str] = {
 
 _EXAMPLE = "write METRIC@DURATION OP SHARE, e.g. p_food_safe_usda@72h>=0.95"
 _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_NUMBER = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
-_DURATION_RE = re.compile(rf"({_NUMBER})\s*([A-Za-z]*)")
+_DURATION_RE = re.compile(rf"({NUMBER})\s*([A-Za-z]*)")
 _UNITS_H = {"h": 1.0, "d": 24.0}
 
 
