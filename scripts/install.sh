@@ -46,6 +46,15 @@ then
     echo "no C compiler or Python headers: install gcc and python3-dev to build the MPC's C kernels" >&2
   fi
 fi
+# The live service talks MQTT through a broker (SERVICE.md): Debian's mosquitto, which
+# tests/service starts by itself on a free loopback port (it is not started as a service).
+if ! command -v mosquitto > /dev/null && [ ! -x /usr/sbin/mosquitto ]; then
+  if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
+    apt-get install -y -q mosquitto || { apt-get update -q && apt-get install -y -q mosquitto; }
+  else
+    echo "no MQTT broker: install mosquitto (Debian: apt-get install mosquitto) for the live service and its tests" >&2
+  fi
+fi
 "$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
 # hems kernels with the C kernels required: it fails, saying why, if they were not built
 if HEMS_KERNELS=aot "$python" -m resilient_hems.cli kernels; then

@@ -43,12 +43,13 @@ def _percentiles(name: str, x: np.ndarray) -> dict[str, float]:
 
 def fridge_needs(ts: pd.DataFrame, t_high_c: float) -> tuple[np.ndarray, np.ndarray]:
     """Per step of the records ``ts``: whether the fridge needed power (its controller asked
-    for it, ``cmd_u_fr``, or it began the step above the band, ``t_fr_c > t_high_c`` [degC])
-    and whether it needed power and did not get it: the compressor was not known to be
-    powered (``plant_fridge_on`` other than 1: off, or -1, unknown, from a plant that reports
-    no truth), erring towards "not served". The one definition of the metric and of
+    for it, ``cmd_u_fr`` 1, or what was asked is unknown, -1: a step the live service missed;
+    or it began the step above the band, ``t_fr_c > t_high_c`` [degC]) and whether it needed
+    power and did not get it: the compressor was not known to be powered
+    (``plant_fridge_on`` other than 1: off, or -1, unknown, from a plant that reports no
+    truth), erring towards "not served". The one definition of the metric and of
     ``hems survival``'s fridge time."""
-    needed = (ts[Col.CMD_U_FR.value].to_numpy() == 1) | (
+    needed = (ts[Col.CMD_U_FR.value].to_numpy() != 0) | (
         ts[Col.T_FR_C.value].to_numpy() > t_high_c)
     return needed, needed & (ts[Col.PLANT_FRIDGE_ON.value].to_numpy() != 1)
 

@@ -23,6 +23,7 @@ LAYERS = [
     {"metrics"},
     {"results", "report"},
     {"studies"},
+    {"service"},
     {"cli"},
 ]
 """Bottom to top: a unit may import its own layer's units and those below."""

@@ -428,6 +428,26 @@ def test_a_scheduler_that_cannot_be_used_is_one_line_within_seconds(tmp_path, ad
     assert not (tmp_path / "r").exists()  # refused before anything was written
 
 
+def test_a_local_cluster_that_does_not_start_is_one_line_not_a_hang(tmp_path, monkeypatch):
+    """A CI run once waited its whole 90 min at the test above's cluster; whatever holds a
+    cluster's start, the study now says so within engine.CLUSTER_START_S."""
+    import threading
+
+    from resilient_hems.studies import engine
+
+    never = threading.Event()
+    monkeypatch.setattr(engine, "_new_cluster", lambda _engine: never.wait())
+    monkeypatch.setattr(engine, "CLUSTER_START_S", 0.5)
+    t0 = time.monotonic()
+    result = CliRunner().invoke(app, ["resilience", "--out", str(tmp_path / "r"), "--sizes", "A",
+                                      "--every-days", "180", "--workers", "2"])
+    never.set()  # the starter thread left behind ends
+    assert time.monotonic() - t0 < 30
+    assert result.exit_code == 2, result.output
+    assert "did not start within 0.5 s" in result.output
+    assert "Traceback" not in result.output
+
+
 STUDY = ["resilience", "--sizes", "A", "--controllers", "baseline", "--days", "1",
          "--every-days", "180", "--workers", "0", "--batch", "1"]
 """Three 1-day baseline windows in this process, one part each."""

@@ -87,7 +87,13 @@ INFRASTRUCTURE_ERRORS = frozenset({"KilledWorker", "CancelledError", "CommClosed
 
 
 class SchedulerError(RuntimeError):
-    """The Dask scheduler given cannot be used: not an address, or nothing answers there."""
+    """The Dask scheduler given cannot be used: not an address, or nothing answers there;
+    or the study's own local cluster did not start."""
+
+
+CLUSTER_START_S = 120.0
+"""How long a local cluster may take to start [s] (about 2 s on an idle machine; a worker
+that never connects would otherwise hold the study, and a test, for ever)."""
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -304,6 +310,8 @@ def _new_cluster(engine: Engine) -> Any:
             # loaded machine); a task's own failure comes back through its future and is
             # stored as an error row, so nothing the user needs is silenced
             dashboard_address=None, silence_logs=logging.CRITICAL, preload=[__name__],
+            # a nanny whose worker never connects gives up instead of waiting for ever
+            death_timeout=CLUSTER_START_S,
             # the scheduler's HTTP endpoint on a free local port: 8787 may be taken
             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
         )
@@ -403,14 +411,20 @@ def _local_cluster(engine: Engine) -> Iterator[Any]:
     with _sigint_witness() as witnessed:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         starter.start()
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + CLUSTER_START_S
         while (starter.is_alive() and time.monotonic() < deadline
                and len(_spawned_children() - known) < engine.workers):
             time.sleep(0.01)
         signal.signal(signal.SIGINT, hold)
         if witnessed():  # a Ctrl-C to the group while this process ignored it
             hold(signal.SIGINT, None)
-    starter.join()
+    starter.join(max(0.0, deadline - time.monotonic()))
+    if starter.is_alive():  # left behind: a daemon thread, it ends with this process
+        restore()
+        raise SchedulerError(f"the study's local cluster of {engine.workers} worker(s) did "
+                             f"not start within {CLUSTER_START_S:g} s; rerun the study (it "
+                             "resumes), or start one with dask scheduler and pass "
+                             "--scheduler")
     if "error" in started:
         restore()
         raise started["error"]
