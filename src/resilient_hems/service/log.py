@@ -32,8 +32,9 @@ schema's unknowns (NaN, flags -1 as a plant without a simulator records them, te
 empty), ``step_error`` :data:`MISSED_ERROR` (so the metrics count it among the failed
 steps and a reader tells it from a step that ran): nobody decided the step, so its command
 is unknown too (``cmd_u_fr`` -1), which ``metrics.fridge_needs`` reads as "the fridge
-needed power", and not known to have got it (``plant_fridge_on`` -1): not served. Its temperatures are NaN, which the food-safety rules count
-as warm, and its ``plant_fridge_power_available`` -1 counts as without power. A frame
+needed power", and not known to have got it (``plant_fridge_on`` -1): not served. Its
+temperatures are NaN, which the food-safety rules count as warm, and its
+``plant_fridge_power_available`` -1 counts as without power. A frame
 with a missed step is refused by ``metrics.run_metrics`` (``check_schema``: NaN where the
 simulator's truth belongs), as is any step of a house without a simulator: it is never
 scored as if it had run.

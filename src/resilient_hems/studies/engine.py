@@ -480,7 +480,9 @@ def _run_cluster(tasks: Sequence[Task], run: RunTask, shared: Any, client: Clien
     # high priority first: the MPC's long tasks early keep both workers busy to the end
     futures = [client.submit(run, t, remote, key=k, priority=t.priority)
                for k, t in by_key.items()]
-    pending = as_completed(futures, with_results=True, raise_errors=False)
+    # the client's loop: as_completed looks for a default client otherwise, and a client of
+    # someone else's scheduler is not made the default (connect): "No clients found"
+    pending = as_completed(futures, loop=client.loop, with_results=True, raise_errors=False)
     del futures  # results are dropped by the cluster as soon as they are taken
     try:
         while not pending.is_empty():
