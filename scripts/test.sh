@@ -7,4 +7,6 @@ python=python3
 if [ -z "${VIRTUAL_ENV:-}" ] && [ -x .venv/bin/python ]; then
   python=.venv/bin/python
 fi
-"$python" -m pytest -q "$@"
+# two processes, a test file each (pytest-xdist): CI has 2 cores, and a file's fixtures
+# (a study run once for its tests, a broker) stay in one process
+"$python" -m pytest -q -n 2 --dist loadfile "$@"

@@ -9,6 +9,13 @@ another step than the simulation's is resampled to it first (the time-weighted m
 step, ``weather.resample_weather``), and a period that reaches past the end of the data is
 padded by ``weather.select_period``'s rule, with a warning: both are recorded in
 ``Exogenous.weather.attrs`` ("resampled", "padded").
+
+:func:`exogenous_of` derives the series from the period's rows; a study's tasks, whose
+windows are slices of one year, give it the parts already computed for the whole year
+(``studies.scenario.shared_exogenous``), every one a step-by-step function of the step's
+time and weather, so that a slice is what the window would compute (the warm-up of the
+house, which depends on the window's first day, and the clear-sky bound, a rolling maximum,
+are the window's own).
 """
 
 from __future__ import annotations
@@ -55,22 +62,51 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
     if infer_step_s(weather) != step:
         weather = resample_weather(weather, step)
     n_total = sim.n_steps + cfg.controller.horizon_steps
-    period = select_period(weather, pd.Timestamp(sim.start), n_total, step)
-    irradiance = array_irradiance_w_m2(period, cfg.pv, cfg.site)
-    pv = pv_energy_wh(
-        irradiance,
-        period["temp_air"].to_numpy(dtype=float),
-        period["wind_speed"].to_numpy(dtype=float),
-        cfg.pv,
-        step,
-    )
-    site = cfg.site
-    geometry = house_geometry(period.index, site.latitude_deg, site.longitude_deg, step)
-    house = HouseModel.of(cfg.house, step)
-    _, states = house_states(period, house, site.latitude_deg, site.longitude_deg, geometry)
-    secondary = secondary_demand_w(period.index, cfg.loads.secondary) * step / 3600.0
-    sky = clear_sky(period, cfg)
-    clear = clearsky_model_pv_wh(period, sky, cfg)
+    return exogenous_of(cfg, select_period(weather, pd.Timestamp(sim.start), n_total, step))
+
+
+@dataclass(frozen=True)
+class PeriodParts:
+    """Series of a period that :func:`exogenous_of` would derive from it, given already
+    (``studies.scenario.shared_exogenous``: slices of a year's, equal bit for bit); each one
+    None is computed. ``house_states``: the house's states at the step boundaries, shape
+    ``(n + 1, 4)`` [degC] (``models.house.house_states``)."""
+
+    pv_wh: np.ndarray | None = None
+    pv_clearsky_model_wh: np.ndarray | None = None
+    dni_clearsky_w_m2: np.ndarray | None = None
+    secondary_wh: np.ndarray | None = None
+    house: HouseModel | None = None
+    house_geometry: HouseGeometry | None = None
+    house_states: np.ndarray | None = None
+
+
+def exogenous_of(cfg: ScenarioConfig, period: pd.DataFrame,
+                 parts: PeriodParts = PeriodParts()) -> Exogenous:
+    """The exogenous series of ``cfg`` over ``period`` (``select_period``'s rows of the
+    simulated period and one horizon, on the simulation step), but for the ``parts`` given."""
+    step, site = cfg.simulation.step_s, cfg.site
+    pv = parts.pv_wh
+    if pv is None:
+        pv = pv_energy_wh(array_irradiance_w_m2(period, cfg.pv, site),
+                          period["temp_air"].to_numpy(dtype=float),
+                          period["wind_speed"].to_numpy(dtype=float), cfg.pv, step)
+    geometry = parts.house_geometry
+    if geometry is None:
+        geometry = house_geometry(period.index, site.latitude_deg, site.longitude_deg, step)
+    house = HouseModel.of(cfg.house, step) if parts.house is None else parts.house
+    states = parts.house_states
+    if states is None:
+        _, states = house_states(period, house, site.latitude_deg, site.longitude_deg,
+                                 geometry)
+    secondary = parts.secondary_wh
+    if secondary is None:
+        secondary = secondary_demand_w(period.index, cfg.loads.secondary) * step / 3600.0
+    clear, dni_clear = parts.pv_clearsky_model_wh, parts.dni_clearsky_w_m2
+    if clear is None or dni_clear is None:
+        sky = clear_sky(period, cfg)
+        clear = clearsky_model_pv_wh(period, sky, cfg)
+        dni_clear = sky["dni"].to_numpy(dtype=float)
     return Exogenous(
         pv_clearsky_wh=clearsky_bound_wh(clear, step),
         pv_clearsky_model_wh=clear,
@@ -79,11 +115,11 @@ def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) ->
         pv_wh=pv,
         t_house_c=states[:-1, 1].copy(),
         secondary_wh=secondary,
-        n_steps=sim.n_steps,
+        n_steps=cfg.simulation.n_steps,
         house=house,
         house_state_c=states[:-1],
         house_geometry=geometry,
-        dni_clearsky_w_m2=sky["dni"].to_numpy(dtype=float),
+        dni_clearsky_w_m2=dni_clear,
     )
 
 

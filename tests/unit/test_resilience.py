@@ -412,7 +412,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.parametrize("address", [f"tcp://127.0.0.1:{_free_port()}", "tcp://:::x",
-                                     "not a url"])
+                                     "not a url"], ids=["nothing-there", "bad-port", "not-a-url"])
 def test_a_scheduler_that_cannot_be_used_is_one_line_within_seconds(tmp_path, address):
     t0 = time.monotonic()
     result = CliRunner().invoke(app, ["resilience", "--out", str(tmp_path / "r"),

@@ -17,8 +17,11 @@ from resilient_hems.config import (
 from resilient_hems.control.factory import VARIANTS
 from resilient_hems.studies.scenario import (
     BASE_LAYERS,
+    extend_scenario,
+    extended_or_error,
     replay,
     resolve_scenario,
+    scenario_or_error,
     with_options,
 )
 from resilient_hems.systems import PAPER_SIZES
@@ -114,3 +117,42 @@ def test_with_options_is_the_scenario_without_its_variant(user):
         s = resolve_scenario(user, name, options=options)
         assert s.config.model_dump(exclude={"controller"}) == shared.model_dump(
             exclude={"controller"})
+
+
+@pytest.mark.parametrize("variant", ["baseline", "mpc", "mpc_paper"])
+@pytest.mark.parametrize("size", [None, "A", "F"])
+def test_a_scenario_extended_by_a_layer_is_the_scenario_resolved_whole(user, variant, size):
+    """What the studies do (the layers below the window once per size and controller, the
+    window per task) is resolve_scenario with every layer: the same configuration, TOML
+    (hence task key), layers and provenance."""
+    system = None if size is None else PAPER_SIZES[size]
+    below = [("the year's weather", {"weather": {"path": "year.csv"}})]
+    window = ("window 2017-07-01", {"simulation": {"start": "2017-07-01T13:20:00-05:00",
+                                                   "days": 7.0}})
+    whole = resolve_scenario(user, variant, system=system, options=[*below, window])
+    head = resolve_scenario(user, variant, system=system, options=below)
+    for extended in (extend_scenario(head, [window]),
+                     extended_or_error(*scenario_or_error(user, variant, system=system,
+                                                          options=below), [window])[0]):
+        assert extended is not None
+        assert extended.config == whole.config
+        assert to_toml(extended.config) == to_toml(whole.config)
+        assert extended.layers == whole.layers and extended.run == whole.run
+        assert extended.layers_json() == whole.layers_json()
+        assert extended.provenance() == whole.provenance()
+    assert head.config.simulation.start != whole.config.simulation.start  # not in the head
+
+
+def test_an_invalid_layer_on_top_says_what_resolving_it_whole_says(user):
+    bad = ("window", {"simulation": {"days": -1.0}})
+    whole, message = scenario_or_error(user, "mpc", system=PAPER_SIZES["A"], options=[bad])
+    assert whole is None and "days" in message
+    head = scenario_or_error(user, "mpc", system=PAPER_SIZES["A"])
+    assert extended_or_error(*head, [bad]) == (None, message)
+    # a size that is not a valid scenario fails below the window, with its own message
+    from resilient_hems.systems import System
+
+    huge = System("huge", 500, 1)
+    whole = scenario_or_error(user, "mpc", system=huge, options=[bad])
+    assert whole[0] is None
+    assert extended_or_error(*scenario_or_error(user, "mpc", system=huge), [bad]) == whole

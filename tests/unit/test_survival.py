@@ -5,9 +5,11 @@ study (``hems resilience``) on the same windows."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -17,9 +19,12 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from resilient_hems.cli.survival import app
+from resilient_hems.config import to_toml
+from resilient_hems.exogenous import build_exogenous
 from resilient_hems.food_safety import food_safety_metrics
 from resilient_hems.sim.record import Col
 from resilient_hems.studies import resilience as res
+from resilient_hems.studies import scenario as scn
 from resilient_hems.studies import survival as sv
 from resilient_hems.studies.resilience_results import TargetError, size_table
 from resilient_hems.studies.store import WALL_CLOCK_COLUMNS
@@ -378,3 +383,167 @@ def test_a_size_that_is_not_a_valid_scenario_is_recorded_and_survives_nothing(tm
     (entry,) = result.summary["resilience"]
     assert (entry["errors"], entry["resilience_h_max"]) == (2, 0.0)
     assert {c["p_food_safe_usda"] for c in result.summary["curves"]} == {0.0}
+
+
+# -- what the tasks of one process share -----------------------------------------------------------
+
+F = PAPER_SIZES["F"]
+
+
+def _same_bits(a, b, path="exo"):
+    """``a`` and ``b`` alike to the bit: arrays (dtype, shape, bytes), frames (values,
+    index and its unit and freq, columns, attrs), dataclasses field by field."""
+    if isinstance(a, pd.DataFrame):
+        pd.testing.assert_frame_equal(a, b, check_exact=True, check_freq=True)
+        assert a.attrs == b.attrs, path
+        assert a.to_numpy().tobytes() == b.to_numpy().tobytes(), path
+        _same_bits(a.index, b.index, f"{path}.index")
+    elif isinstance(a, pd.DatetimeIndex):
+        assert a.dtype == b.dtype and a.freq == b.freq and a.equals(b), path
+    elif isinstance(a, np.ndarray):
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), path
+        assert a.tobytes() == b.tobytes(), path
+    elif dataclasses.is_dataclass(a):
+        assert type(a) is type(b), path
+        for f in dataclasses.fields(a):
+            _same_bits(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    else:
+        assert a == b, path
+
+
+def _kept_warnings(f, *args):
+    """f(*args) and the warnings a task's row keeps (``engine.task_row``: UserWarnings)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = f(*args)
+    return out, [(w.category, str(w.message)) for w in caught
+                 if issubclass(w.category, UserWarning)]
+
+
+def test_the_shared_inputs_are_build_exogenous_bit_for_bit(year, monkeypatch):
+    """Sizes, controllers, a start off midnight, windows past the year's end (padded, and
+    on the row held past the file's end), with caches small enough to evict: every field
+    of the series, and every warning, as build_exogenous gives them alone."""
+    monkeypatch.setattr(scn, "SHARE_AFTER", 0)
+    monkeypatch.setattr(scn, "SHARED_PV", 1)
+    monkeypatch.setattr(scn, "SHARED_WARMUPS", 2)
+    scn.clear_shared_inputs()
+    base = res.study_base(res.ScenarioConfig())
+    tz = year.index.tz
+    windows = [(A, "mpc", "2017-07-01 00:00", 7.0), (A, "baseline", "2017-07-01 00:00", 7.0),
+               (F, "baseline", "2017-07-01 00:00", 7.0), (A, "mpc", "2017-03-14 13:20", 1.0),
+               (A, "baseline", "2017-12-31 00:00", 7.0), (A, "mpc", "2017-12-31 23:50", 1.0),
+               (A, "mpc", "2017-07-01 00:00", 7.0)]
+    padded = 0
+    for size, controller, start, days in windows:
+        layer = res.window_layer(pd.Timestamp(start, tz=tz), days)
+        cfg = scn.resolve_scenario(base, controller, system=size, options=[layer]).config
+        fresh, said = _kept_warnings(build_exogenous, cfg, year)
+        shared, says = _kept_warnings(scn.shared_exogenous, cfg, year)
+        _same_bits(fresh, shared)
+        assert says == said, (start, says, said)
+        padded += bool(said)
+        shared.pv_wh[:] = -1.0  # a task's series are its own: nothing kept changes
+        shared.house_state_c[:] = -1.0
+        _same_bits(fresh, scn.shared_exogenous(cfg, year))
+    assert padded == 2  # the two windows past the end said so, as alone
+    held = scn.shared_inputs_held()
+    assert (held["stretches"], held["pv"], held["warmups"]) == (2, 2, 4)  # 7 d and 1 d
+    scn.clear_shared_inputs()
+    assert scn.shared_inputs_held()["stretches"] == 0
+
+
+def test_a_process_shares_a_frame_once_it_has_run_a_few_windows_of_it(year, monkeypatch):
+    """The year's series cost about ten windows' inputs: the first SHARE_AFTER windows of a
+    frame are computed alone (a study of a few tasks never pays for the year), the next
+    ones sliced from it, all the same series."""
+    monkeypatch.setattr(scn, "SHARE_AFTER", 2)
+    scn.clear_shared_inputs()
+    base = res.study_base(res.ScenarioConfig())
+    held = []
+    for day in (1, 2, 3, 4):
+        layer = res.window_layer(pd.Timestamp(f"2017-07-{day:02d}", tz=year.index.tz), 1.0)
+        cfg = scn.resolve_scenario(base, "baseline", system=A, options=[layer]).config
+        _same_bits(build_exogenous(cfg, year), scn.shared_exogenous(cfg, year))
+        held.append(scn.shared_inputs_held()["stretches"])
+    assert held == [0, 0, 1, 1]
+    scn.clear_shared_inputs()
+
+
+def test_weather_that_cannot_be_shared_is_computed_alone(year, monkeypatch):
+    """Weather off the simulation step is resampled (with its warning) as build_exogenous
+    does; a frame with a gap is not shared: a window clear of the gap gets the same series,
+    one over it the same error."""
+    monkeypatch.setattr(scn, "SHARE_AFTER", 0)
+    scn.clear_shared_inputs()
+    base, tz = res.study_base(res.ScenarioConfig()), year.index.tz
+
+    def config(start: str):
+        layer = res.window_layer(pd.Timestamp(start, tz=tz), 1.0)
+        return scn.resolve_scenario(base, "baseline", system=A, options=[layer]).config
+
+    coarse = year.iloc[::3]  # 30 min
+    fresh, said = _kept_warnings(build_exogenous, config("2017-07-01"), coarse)
+    shared, says = _kept_warnings(scn.shared_exogenous, config("2017-07-01"), coarse)
+    _same_bits(fresh, shared)
+    assert says == said and said
+    gap = year.drop(year.index[100])  # 1 January, 16:40
+    _same_bits(build_exogenous(config("2017-07-01"), gap),
+               scn.shared_exogenous(config("2017-07-01"), gap))
+    with pytest.raises(Exception) as alone:
+        build_exogenous(config("2017-01-01"), gap)
+    with pytest.raises(type(alone.value)) as together:
+        scn.shared_exogenous(config("2017-01-01"), gap)
+    assert str(together.value) == str(alone.value)
+    assert scn.shared_inputs_held()["stretches"] == 0
+
+
+def _fresh_row(task: sv.OutageTask, weather: pd.DataFrame, monkeypatch) -> dict:
+    with monkeypatch.context() as m:
+        m.setattr(sv, "shared_exogenous", build_exogenous)
+        return sv.run_outage(task, weather)
+
+
+def test_the_rows_with_shared_inputs_are_the_rows_without(year, monkeypatch):
+    """Tasks of both controllers and two sizes, from midnight and off it and past the
+    year's end (the PV of the other size and the warm-up of a window shared by two
+    tasks), resolved and run as a study does (the size's and controller's layers once,
+    the inputs shared) and each alone (resolved whole, its own inputs): the same scenario,
+    key and row, every metric (but the machine's times)."""
+    spec = sv.SurvivalSpec(sizes=(A, F), max_days=1, start_every_h=61)
+    base = res.study_base(spec.base)
+    digest = res.weather_sha256(year)
+    tasks = sv.make_tasks(spec, base, year, digest)
+    assert len({t.key for t in tasks}) == len(tasks)  # size, start, controller: all apart
+    n = len(sv.outage_starts(year, 61))
+    # make_tasks' order: size, start, controller
+    by = {(t.size.name, t.controller, (i // 2) % n): t for i, t in enumerate(tasks)}
+    chosen = [by[("A", "baseline", 0)], by[("A", "baseline", 1)], by[("A", "mpc", n - 1)],
+              by[("F", "baseline", n - 1)], by[("F", "baseline", 0)]]
+    assert [pd.Timestamp(t.start).hour for t in chosen] == [0, 13, 11, 11, 0]
+    monkeypatch.setattr(scn, "SHARE_AFTER", 0)  # shared from the first task on
+    scn.clear_shared_inputs()
+    padded = []
+    for t in chosen:
+        start = pd.Timestamp(t.start)
+        alone, invalid = scn.scenario_or_error(base, t.controller, system=t.size,
+                                               options=[res.window_layer(start, t.days)])
+        assert alone is not None and not invalid
+        assert to_toml(alone.config) == to_toml(t.scenario.config)
+        assert alone.layers == t.scenario.layers
+        assert res.task_key(to_toml(alone.config), t.controller, digest) == t.key
+        shared = sv.run_outage(t, year)
+        fresh = _fresh_row(dataclasses.replace(t, scenario=alone), year, monkeypatch)
+        assert shared["status"] == fresh["status"] == "ok", (shared["error"], fresh["error"])
+        assert set(shared) == set(fresh)
+        for name in set(shared) - set(WALL_CLOCK_COLUMNS):
+            a, b = shared[name], fresh[name]
+            assert a == b or (a != a and b != b), (t.start, t.controller, name, a, b)
+        padded.append(shared["weather_padded"])
+    assert padded == [False, False, True, True, False]  # the last start runs into 2018
+    # what decides the result is in the key: another weather, another key for every task
+    few = dataclasses.replace(spec, max_starts=2)
+    assert not {t.key for t in sv.make_tasks(few, base, year, digest)} & {
+        t.key for t in sv.make_tasks(few, base, year, "another weather")}
+    held = scn.shared_inputs_held()
+    assert (held["stretches"], held["pv"]) == (1, 2)

@@ -301,8 +301,13 @@ def _new_cluster(engine: Engine) -> Any:
     from distributed import LocalCluster
 
     # spawn: a worker inherits no pipe end of its siblings, so each one's "parent alive"
-    # pipe closes when this process dies (fork would keep them open in the siblings)
-    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+    # pipe closes when this process dies (fork would keep them open in the siblings).
+    # MALLOC_TRIM_THRESHOLD_ unset: Dask's nanny sets it (65536) for its workers, which
+    # makes glibc hand every large DP array back to the system and fault it in afresh: an
+    # MPC week cost 12.1 CPU-s in a worker against 4.9 in-process, 5.0 without it
+    # (benchmarks/task_overhead.py --worker, BENCHMARKS.md)
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
+                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
         return LocalCluster(
             n_workers=engine.workers, threads_per_worker=1, processes=True,
             # CRITICAL: a worker whose scheduler closes first as the study ends on a

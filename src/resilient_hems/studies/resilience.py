@@ -50,8 +50,10 @@ from resilient_hems.studies.resilience_results import (
 from resilient_hems.studies.scenario import (
     Scenario,
     Sections,
+    extended_or_error,
     run_scenario,
     scenario_or_error,
+    shared_exogenous,
     with_options,
 )
 from resilient_hems.systems import PAPER_SIZES, System
@@ -179,19 +181,20 @@ def task_key(scenario_toml: str, controller: str, weather_digest: str) -> str:
 
 def make_tasks(spec: ResilienceSpec, base: ScenarioConfig, weather: pd.DataFrame,
                weather_digest: str) -> list[WindowTask]:
-    """Every (size, controller, window) of the study, in that order, each resolved by
-    ``scenario.resolve_scenario``: ``base``, the size as in ``hems sizing``, the
-    controller, the year's weather unless ``base`` names a file, the window. A task whose
-    layers do not make a valid scenario has ``scenario=None`` (recorded as an error, not
-    run)."""
+    """Every (size, controller, window) of the study, in that order, each resolved as
+    ``scenario.resolve_scenario`` would: ``base``, the size as in ``hems sizing``, the
+    controller, the year's weather unless ``base`` names a file (these once per size and
+    controller), the window (``scenario.extend_scenario``). A task whose layers do not make
+    a valid scenario has ``scenario=None`` (recorded as an error, not run)."""
     tasks = []
     span = pd.Timedelta(days=spec.days)
     for size in spec.sizes:
+        sized = {c: scenario_or_error(base, c, system=size, options=year_weather(base))
+                 for c in spec.controllers}
         for start in window_starts(weather, spec.every_days):
-            options = [*year_weather(base), window_layer(start, spec.days)]
+            window = window_layer(start, spec.days)
             for controller in spec.controllers:
-                scenario, invalid = scenario_or_error(base, controller, system=size,
-                                                      options=options)
+                scenario, invalid = extended_or_error(*sized[controller], [window])
                 toml = to_toml(scenario.config) if scenario is not None else json.dumps(
                     {"base": to_toml(base), "size": repr(size), "start": start.isoformat(),
                      "days": spec.days})
@@ -210,13 +213,15 @@ def window_layer(start: pd.Timestamp, days: float) -> tuple[str, Sections]:
 
 def run_window(task: WindowTask, weather: pd.DataFrame) -> dict[str, Any]:
     """Run one task and return its row (``engine.task_row``): the task's keys, status ``ok``
-    and the run's flat metrics (``run_scenario``), or status ``error`` with the exception;
-    never raises."""
+    and the run's flat metrics (``run_scenario``, on the inputs this process shares between
+    the windows of ``weather``, ``scenario.shared_exogenous``), or status ``error`` with the
+    exception; never raises."""
 
     def compute() -> dict[str, Any]:
         if task.scenario is None:
             raise ConfigError(task.invalid)
-        return run_scenario(task.scenario, weather).metrics
+        exogenous = shared_exogenous(task.scenario.config, weather)
+        return run_scenario(task.scenario, weather, exogenous=exogenous).metrics
 
     return task_row(task.meta(), compute)
 

@@ -86,7 +86,13 @@ from resilient_hems.studies.resilience_results import (
     parse_comparison,
 )
 from resilient_hems.studies.resilience_results import TARGET_METRICS as YEAR_METRICS
-from resilient_hems.studies.scenario import Scenario, run_scenario, scenario_or_error
+from resilient_hems.studies.scenario import (
+    Scenario,
+    extended_or_error,
+    run_scenario,
+    scenario_or_error,
+    shared_exogenous,
+)
 from resilient_hems.studies.store import read_rows, study_row_types
 from resilient_hems.systems import PAPER_SIZES, System
 
@@ -221,19 +227,20 @@ def outage_starts(weather: pd.DataFrame, every_h: int,
 
 def make_tasks(spec: SurvivalSpec, base: ScenarioConfig, weather: pd.DataFrame,
                weather_digest: str) -> list[OutageTask]:
-    """Every (size, start, controller) of the study, in that order, each resolved by
-    ``scenario.resolve_scenario`` (``base``, the size, the controller, the outage as the
-    year study's window layer), keyed as the year study keys its windows
+    """Every (size, start, controller) of the study, in that order, each resolved as
+    ``scenario.resolve_scenario`` would (``base``, the size, the controller, the outage as
+    the year study's window layer; the layers below the window once per size and
+    controller, ``scenario.extend_scenario``), keyed as the year study keys its windows
     (``resilience.task_key``). A task whose layers do not make a valid scenario has
     ``scenario=None`` (recorded as an error, not run)."""
     tasks = []
     span = pd.Timedelta(days=spec.max_days)
     for size in spec.sizes:
+        sized = {c: scenario_or_error(base, c, system=size) for c in spec.controllers}
         for start in outage_starts(weather, spec.start_every_h, spec.max_starts):
             outage = window_layer(start, spec.max_days)
             for controller in spec.controllers:
-                scenario, invalid = scenario_or_error(base, controller, system=size,
-                                                      options=[outage])
+                scenario, invalid = extended_or_error(*sized[controller], [outage])
                 toml = to_toml(scenario.config) if scenario is not None else json.dumps(
                     {"base": to_toml(base), "size": repr(size), "start": start.isoformat(),
                      "days": spec.max_days})
@@ -296,14 +303,16 @@ def survival_times(ts: pd.DataFrame, metrics: dict[str, Any], step_s: float,
 
 def run_outage(task: OutageTask, weather: pd.DataFrame) -> dict[str, Any]:
     """Run one task and return its row (``engine.task_row``): the task's labels, status
-    ``ok``, the run's flat metrics (``run_scenario``) and its survival times
-    (:func:`survival_times`), or status ``error`` with the exception; never raises."""
+    ``ok``, the run's flat metrics (``run_scenario``, on the inputs this process shares
+    between the windows of ``weather``, ``scenario.shared_exogenous``) and its survival
+    times (:func:`survival_times`), or status ``error`` with the exception; never raises."""
 
     def compute() -> dict[str, Any]:
         if task.scenario is None:
             raise ConfigError(task.invalid)
-        run = run_scenario(task.scenario, weather)
         cfg = task.scenario.config
+        run = run_scenario(task.scenario, weather,
+                           exogenous=shared_exogenous(cfg, weather))
         return {**run.metrics, **survival_times(run.timeseries, run.metrics,
                                                 cfg.simulation.step_s, cfg.fridge.t_high_c)}
 
