@@ -55,6 +55,15 @@ if ! command -v mosquitto > /dev/null && [ ! -x /usr/sbin/mosquitto ]; then
     echo "no MQTT broker: install mosquitto (Debian: apt-get install mosquitto) for the live service and its tests" >&2
   fi
 fi
+# The status page's test loads the page in a headless browser (tests/service/test_status.py):
+# Debian's chromium.
+if ! command -v chromium > /dev/null; then
+  if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
+    apt-get install -y -q chromium || { apt-get update -q && apt-get install -y -q chromium; }
+  else
+    echo "no chromium: install it (Debian: apt-get install chromium) for the status page's browser test" >&2
+  fi
+fi
 "$python" -m pip install --disable-pip-version-check -q -e ".[test,bench]"
 # hems kernels with the C kernels required: it fails, saying why, if they were not built
 if HEMS_KERNELS=aot "$python" -m resilient_hems.cli kernels; then

@@ -27,12 +27,13 @@ from resilient_hems.metrics import fridge_needs, run_metrics
 from resilient_hems.service.log import (
     FILENAME,
     MISSED_ERROR,
+    MISSED_RECORD,
     SCHEMA_VERSION,
     ServiceLog,
     ServiceLogError,
 )
 from resilient_hems.sim.loop import run_closed_loop
-from resilient_hems.sim.record import DTYPES, Col, FrameSink, check_schema
+from resilient_hems.sim.record import DTYPES, SIM_ONLY, Col, FrameSink, check_schema
 from resilient_hems.studies.scenario import resolve_scenario
 
 TZ = dt.timezone(dt.timedelta(hours=-5))  # a scenario's fixed offset (weather.reading)
@@ -166,6 +167,49 @@ def test_missed_steps_are_rows_that_the_metrics_count_as_not_served(tmp_path):
         assert statuses == ["ran", "missed", "missed", "ran"]
         assert stored.fetchall() == [(None, None), (None, None)]
 
+
+
+def _truth(i: int) -> dict[str, float | int]:
+    """Simulation-only values that say which step they are the truth of."""
+    return {c.value: (i + 100 if DTYPES[c] == "int64" else i + 100.25) for c in SIM_ONLY}
+
+
+def _with_truth(record: tuple, truth: dict[str, float | int]) -> tuple:
+    return tuple(truth.get(c.value, v) for c, v in zip(Col, record, strict=True))
+
+
+def test_a_steps_truth_completes_its_simulation_only_columns_and_nothing_else(tmp_path):
+    """A house's truth arrives after the step's row: it fills the simulation-only columns
+    (a ran step's, and a missed one's, which the house ran on its own), leaves every other
+    column as it was, and a step the log does not hold is no step (False)."""
+    nan = float("nan")
+    unknown = _with_truth(_record(0), {c.value: -1 if DTYPES[c] == "int64" else nan
+                                       for c in SIM_ONLY})
+    log = ServiceLog(tmp_path)
+    log.append(_time(0), unknown)
+    log.append_missed([_time(1), _time(2)])
+    assert log.complete(_time(0), _truth(0))
+    assert log.complete(_time(1).tz_convert("UTC"), _truth(1))  # any offset, one instant
+    assert not log.complete(_time(5), _truth(5))
+    assert log.complete(_time(0), {})  # nothing to fill, but the step is there
+    assert log.complete_many([(_time(2), {}), (_time(7), _truth(7))]) == [True, False]
+    frame = log.frame()
+    missed = MISSED_RECORD
+    pd.testing.assert_frame_equal(frame, _sink_frame(
+        [_time(i) for i in range(3)],
+        [_with_truth(unknown, _truth(0)), _with_truth(missed, _truth(1)), missed]))
+
+
+def test_a_truth_with_a_column_that_is_not_simulation_only_is_refused_whole(tmp_path):
+    log = ServiceLog(tmp_path)
+    log.append(_time(0), _record(0))
+    with pytest.raises(ValueError, match="cmd_u_fr"):
+        log.complete(_time(0), {Col.T_FR_C.value: 9.0, Col.CMD_U_FR.value: 0})
+    with pytest.raises(ValueError, match="plant_fridge_on"):
+        log.complete(_time(0), {Col.T_FR_C.value: 9.0, Col.PLANT_FRIDGE_ON.value: 0.5})
+    with pytest.raises(ValueError, match="cmd_u_s"):  # one bad truth: none written
+        log.complete_many([(_time(0), _truth(0)), (_time(0), {Col.CMD_U_S.value: 1})])
+    pd.testing.assert_frame_equal(log.frame(), _sink_frame([_time(0)], [_record(0)]))
 
 def test_missed_steps_are_all_or_none(tmp_path):
     log = ServiceLog(tmp_path)

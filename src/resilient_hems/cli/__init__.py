@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from resilient_hems.cli import resilience, sizing, study, survival
+from resilient_hems.cli import resilience, serve, sizing, study, survival
 from resilient_hems.cli.common import (
     ConfigOpt,
     UserError,
@@ -41,6 +41,7 @@ app.add_typer(resilience.app)
 app.add_typer(survival.app)
 app.add_typer(sizing.app)
 app.add_typer(study.app, name="study")
+app.add_typer(serve.app)
 
 
 @config_app.command("show")

@@ -38,6 +38,11 @@ temperatures are NaN, which the food-safety rules count as warm, and its
 with a missed step is refused by ``metrics.run_metrics`` (``check_schema``: NaN where the
 simulator's truth belongs), as is any step of a house without a simulator: it is never
 scored as if it had run.
+
+A step's simulation-only columns (``sim.record.SIM_ONLY``) are known only after it, from
+a simulated house's truth: :meth:`ServiceLog.complete` writes them into its row, a
+missed step's too (the house ran it under its own rule), and a missed row reads back
+with them in place of the unknowns; its controller's columns stay unknown.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ import datetime as dt
 import json
 import sqlite3
 import threading
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
@@ -55,7 +60,14 @@ from typing import Any, NamedTuple
 import numpy as np
 import pandas as pd
 
-from resilient_hems.sim.record import DTYPES, UNKNOWN_FLAG, Col, StepRecord, records_frame
+from resilient_hems.sim.record import (
+    DTYPES,
+    SIM_ONLY,
+    UNKNOWN_FLAG,
+    Col,
+    StepRecord,
+    records_frame,
+)
 
 FILENAME = "hems.sqlite"
 """The log's file name in the service's state folder."""
@@ -75,6 +87,21 @@ _UNKNOWN = {"float64": float("nan"), "int64": UNKNOWN_FLAG, "string": ""}
 MISSED_RECORD: StepRecord = tuple(
     MISSED_ERROR if c is Col.STEP_ERROR else _UNKNOWN[DTYPES[c]] for c in Col)
 """The record a missed step reads back as (module docstring)."""
+
+_SIM_AT = [i for i, c in enumerate(Col) if c in SIM_ONLY]
+
+
+def _missed(values: Sequence[Any]) -> StepRecord:
+    """A missed step's record: :data:`MISSED_RECORD`, with the simulation-only values a
+    house's truth completed (:meth:`ServiceLog.complete`)."""
+    if all(values[i] is None for i in _SIM_AT):
+        return MISSED_RECORD
+    out = list(MISSED_RECORD)
+    for i in _SIM_AT:
+        if values[i] is not None:
+            out[i] = values[i]
+    return tuple(out)
+
 
 _SQL_TYPE = {"float64": "REAL", "int64": "INTEGER", "string": "TEXT"}
 _STEP_COLUMNS = ["time", "status", *(c.value for c in Col)]
@@ -330,6 +357,47 @@ class ServiceLog:
             db.executemany("INSERT INTO steps (time, status) VALUES (?, ?)",
                            [(text, MISSED) for text in texts])
 
+    def complete(self, time: pd.Timestamp, values: Mapping[str, Any]) -> bool:
+        """Fill in the simulation-only columns (``sim.record.SIM_ONLY``, by name) of the
+        step starting at ``time`` from ``values``, the outcome that arrives after its row
+        was written (a simulated house's ``house/truth``); a missed step's too, since the
+        house ran it under its own rule. Columns not in ``values`` stay as they were.
+        False when the log has no such step; a ValueError for a column that is not
+        simulation-only or a value that does not fit its type."""
+        return self.complete_many([(time, values)])[0]
+
+    def complete_many(self, truths: Sequence[tuple[pd.Timestamp, Mapping[str, Any]]]
+                      ) -> list[bool]:
+        """:meth:`complete` of each of ``truths`` in one transaction (one sync for a
+        burst of them, as a restarted service is handed): all or none written; for each,
+        whether the log has its step."""
+        updates = []
+        for time, values in truths:
+            cols = [Col(name) for name in values]
+            if bad := [c.value for c in cols if c not in SIM_ONLY]:
+                raise ValueError(f"not simulation-only columns: {', '.join(bad)}")
+            converted = []
+            for col in cols:
+                try:
+                    converted.append(_CONVERT[DTYPES[col]](values[col.value]))
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"step record column {col.value}: "
+                                     f"{values[col.value]!r} is not {DTYPES[col]}") from exc
+            updates.append((time, cols, converted))
+        found = []
+        with self._writing() as db:
+            for time, cols, converted in updates:
+                text = self._iso(db, time)
+                if cols:
+                    sets = ", ".join(f"{c.value} = ?" for c in cols)
+                    done = db.execute(f"UPDATE steps SET {sets} WHERE time = ?",
+                                      (*converted, text)).rowcount > 0
+                else:
+                    done = db.execute("SELECT 1 FROM steps WHERE time = ?",
+                                      (text,)).fetchone() is not None
+                found.append(done)
+        return found
+
     def close(self) -> None:
         """Close the connection (the file is complete after each write already); again:
         nothing."""
@@ -353,7 +421,7 @@ class ServiceLog:
             for text, status, *values in db.execute(
                     f"SELECT time, status, {_RECORD_SQL} FROM steps ORDER BY time"):
                 texts.append(text)
-                rows.append(MISSED_RECORD if status == MISSED else tuple(values))
+                rows.append(_missed(values) if status == MISSED else tuple(values))
         return records_frame(self._times(texts), rows)
 
     def event(self, time: pd.Timestamp, kind: str, text: str) -> None:

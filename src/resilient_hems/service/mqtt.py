@@ -114,8 +114,12 @@ class MqttLink:
 
     ``on_message(topic, payload)`` is called from that thread for each message on
     ``subscriptions`` (QoS 1): it should be quick (hand the message to the step loop),
-    since the network waits for it. ``on_connection(connected, detail)``, if given, hears
-    each connect and loss, for a service's event log. The link starts connecting when
+    since the network waits for it. Those of ``subscriptions`` also in ``latest_only``
+    are subscribed at QoS 0: for a retained state of which only the newest counts (the
+    house's clock), so the broker keeps none of them for the client while it is away and
+    a reconnect brings only the retained one, not a burst of stale ones.
+    ``on_connection(connected, detail)``, if given, hears each connect and loss, for a
+    service's event log. The link starts connecting when
     built; :meth:`wait_connected` waits for it. Credentials given as arguments win over
     those in the URL; ``ca_file`` is the CA bundle of an ``mqtts://`` broker (None: the
     system's)."""
@@ -125,10 +129,13 @@ class MqttLink:
                  username: str | None = None, password: str | None = None,
                  ca_file: str | Path | None = None, keepalive_s: int = 30,
                  session_expiry_s: int = 3600,
-                 on_connection: ConnectionHandler | None = None) -> None:
+                 on_connection: ConnectionHandler | None = None,
+                 latest_only: Sequence[str] = ()) -> None:
         address = parse_broker_url(url)
         if subscriptions and on_message is None:
             raise ValueError("subscriptions need an on_message handler")
+        if not set(latest_only) <= set(subscriptions):
+            raise ValueError("latest_only topics must be among the subscriptions")
         if ca_file is not None and not address.tls:
             raise ValueError(f"ca_file {ca_file} is for an mqtts:// broker, not "
                              f"{address.shown()}")
@@ -138,6 +145,7 @@ class MqttLink:
             address.host, address.port, address.tls, username, password)
         self.availability_topic = availability_topic
         self.subscriptions = tuple(subscriptions)
+        self.latest_only = frozenset(latest_only)
         self._on_message = on_message
         self._on_connection = on_connection
         self._state = threading.Condition()
@@ -248,7 +256,8 @@ class MqttLink:
             self._refusal = None
             if self.subscriptions:
                 _, self._subscribe_mid = client.subscribe(
-                    [(topic, SubscribeOptions(qos=1)) for topic in self.subscriptions])
+                    [(topic, SubscribeOptions(qos=0 if topic in self.latest_only else 1))
+                     for topic in self.subscriptions])
             else:
                 self._ready = True
                 self._state.notify_all()
