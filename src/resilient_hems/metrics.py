@@ -72,7 +72,7 @@ def run_metrics(
     below = np.clip(t_low_c - t_next, 0, None)
     above = np.clip(t_next - t_high_c, 0, None)
     violating = (below > 0) | (above > 0)
-    needed, not_served = fridge_needs(ts, t_high_c)
+    _, not_served = fridge_needs(ts, t_high_c)
     wanted = col(Col.SECONDARY_DEMAND_WH) > 0
     s_on = col(Col.PLANT_SECONDARY_ON) == 1
     n_wanted = int(wanted.sum())
@@ -123,9 +123,21 @@ def run_metrics(
         **_percentiles("solve_time_s", solve_times),
         "solve_gap_median": float(np.median(gaps)) if gaps.size else 0.0,
         "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
-        **food_safety_metrics(pd.DatetimeIndex(ts.index), col(Col.T_FR_C), t_next, needed,
-                              col(Col.PLANT_FRIDGE_ON) == 1,
-                              col(Col.PLANT_FRIDGE_POWER_AVAILABLE) == 1,
-                              step_s, t_high_c, food),
+        **food_metrics(ts, step_s, t_high_c, food),
         "food_temperature_source": "plant",
     }
+
+
+def food_metrics(ts: pd.DataFrame, step_s: float, t_high_c: float,
+                 food: FoodSafetyRules = DEFAULT_RULES) -> dict[str, Any]:
+    """The food-safety metrics of the step records ``ts`` (``food_safety``), on the plant's
+    truth columns; a step without them (NaN, flags -1: a step the live service missed and
+    never learnt the outcome of) counts as warm and without power, so a verdict of records
+    with holes errs towards unsafe. Needs no check of the schema: the live service scores
+    its whole log so, holes and all (``service.serve.log_metrics``)."""
+    needed, _ = fridge_needs(ts, t_high_c)
+    return food_safety_metrics(
+        pd.DatetimeIndex(ts.index), ts[Col.T_FR_C.value].to_numpy(),
+        ts[Col.T_FR_NEXT_C.value].to_numpy(), needed,
+        ts[Col.PLANT_FRIDGE_ON.value].to_numpy() == 1,
+        ts[Col.PLANT_FRIDGE_POWER_AVAILABLE.value].to_numpy() == 1, step_s, t_high_c, food)

@@ -321,3 +321,27 @@ def test_http_without_the_status_page_module_is_one_line(tmp_path, monkeypatch):
     _one_line_error(["serve", "--config", str(_config(tmp_path)), "--broker",
                      "mqtt://127.0.0.1:1", "--state", str(tmp_path / "s"), "--http", "0"],
                     "not built yet")
+
+
+def test_a_hole_in_the_log_counts_against_the_food_not_for_it():
+    """metrics.json of a log with missed steps: the other metrics over the steps that ran,
+    the food's verdicts over the whole log with the hole as warm and without power. Before,
+    the hole was dropped and a 5-h gap in the middle of the day read as safe."""
+    from resilient_hems.config import ScenarioConfig
+    from resilient_hems.service.log import MISSED_RECORD
+    from resilient_hems.service.serve import log_metrics
+    from resilient_hems.sim.record import records_frame
+
+    cfg = ScenarioConfig().updated(simulation={"days": 1.0})
+    ran = run_scenario(resolve_scenario(cfg, "mpc"))
+    assert ran.metrics["food_safe_usda"] and ran.metrics["food_safe_cdc"]
+    whole, note = log_metrics(ran.timeseries, cfg)
+    assert note == "" and whole == ran.metrics
+    hole = ran.timeseries.index[60:90]  # 10:00-15:00, five hours the service missed
+    holed = ran.timeseries.copy()
+    holed.loc[hole] = records_frame(list(hole), [MISSED_RECORD] * len(hole)).to_numpy()
+    holed = holed.astype(ran.timeseries.dtypes.to_dict())
+    got, note = log_metrics(holed, cfg)
+    assert "30 missed" in note and (got["missed_steps"], got["scored_steps"]) == (30, 114)
+    assert got["food_safe_usda"] is False and got["food_safe_cdc"] is False
+    assert got["fridge_violation_samples"] <= ran.metrics["fridge_violation_samples"]

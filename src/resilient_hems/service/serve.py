@@ -42,7 +42,7 @@ from resilient_hems.forecast.base import Forecaster
 from resilient_hems.forecast.factory import make_forecaster
 from resilient_hems.forecast.faulty import FaultyForecaster
 from resilient_hems.messages import GridStatus, Observation
-from resilient_hems.metrics import run_metrics
+from resilient_hems.metrics import food_metrics, run_metrics
 from resilient_hems.service.clock import LiveClock
 from resilient_hems.service.codec import Topics, discovery_messages, status_payload
 from resilient_hems.service.house import CONNECT_TIMEOUT_S, client_id
@@ -310,7 +310,8 @@ def log_metrics(frame: pd.DataFrame, cfg: ScenarioConfig) -> tuple[dict[str, Any
     """``hems simulate``'s metrics of the log's frame, and ""; when the frame has steps
     without a complete record (missed, or their truth never came), the metrics of those
     that have one and a note saying so (``run_metrics`` scores no step that did not run
-    with its outcome known), with the counts."""
+    with its outcome known), with the counts, and the food-safety verdicts of the whole
+    log, holes counted against the food."""
     fr, sim = cfg.fridge, cfg.simulation
 
     def metrics(ts: pd.DataFrame) -> dict[str, Any]:
@@ -326,7 +327,10 @@ def log_metrics(frame: pd.DataFrame, cfg: ScenarioConfig) -> tuple[dict[str, Any
             f"complete: {missed} missed, {len(frame) - scored - missed} ran without the "
             "house's truth")
     out = metrics(frame[complete]) if scored else {}
-    return {**out, "note": note, "log_steps": len(frame), "missed_steps": missed,
+    # the food's verdicts over the whole log: a spell must not be cut short by a hole in
+    # it, and a hole counts as warm and without power (metrics.food_metrics)
+    food = food_metrics(frame, sim.step_s, fr.t_high_c, cfg.food_safety.rules())
+    return {**out, **food, "note": note, "log_steps": len(frame), "missed_steps": missed,
             "scored_steps": scored}, note
 
 
