@@ -199,9 +199,15 @@ class RemotePlant:
             self.events("rejected", f"{self.topics.house_state}: {'; '.join(reasons)}")
             return
         with self._held:
-            if self._newest_time is None or obs.time > self._newest_time:
+            held = self._newest_time
+            if held is None or obs.time > held:
                 self._newest, self._newest_time = payload, obs.time
                 self._held.notify_all()
+                return
+        # a redelivery, or a reading that arrived after a newer one: every rejection is
+        # logged (SERVICE.md)
+        self.events("rejected", f"{self.topics.house_state}: time {obs.time.isoformat()} is "
+                                f"not newer than the observation held ({held.isoformat()})")
 
     def _connection(self, connected: bool, detail: str) -> None:
         self.events("reconnect" if connected else "disconnect", detail)

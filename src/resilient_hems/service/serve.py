@@ -363,14 +363,19 @@ def status_server(state_dir: Path, port: int) -> Any:
 def warm_up(scenario: Scenario, exo: Exogenous) -> None:
     """One step's forecast, estimate and decision on parts of its own, thrown away: a
     process's first solve loads the DP's kernels and fills caches (tens of ms, which at a
-    high speed is a step's command sent late); the service's own parts stay untouched."""
+    high speed is a step's command sent late); the service's own parts stay untouched.
+    A part that raises here only costs the warm-up (logged): the step loop gives a failing
+    part's step the safe default, and the service must not die before it."""
     cfg = scenario.config
     now = exo.times[0]
     obs = Observation(k=0, time=now, t_fr_c=cfg.fridge.initial_temp_c,
                       e_bat_wh=cfg.battery.initial_energy_wh)
-    forecast = forecaster_of(cfg, exo).forecast(now, obs)
-    estimate = make_estimator(cfg).estimate(obs, forecast)
-    make_controller(scenario.run).decide(obs, forecast, estimate)
+    try:
+        forecast = forecaster_of(cfg, exo).forecast(now, obs)
+        estimate = make_estimator(cfg).estimate(obs, forecast)
+        make_controller(scenario.run).decide(obs, forecast, estimate)
+    except Exception as exc:  # the loop handles the part's failure at its step
+        log.warning("warm-up step failed (%s: %s); going on", type(exc).__name__, exc)
 
 
 def forecaster_of(cfg: ScenarioConfig, exo: Exogenous) -> Forecaster:
