@@ -94,14 +94,12 @@ class Observation:
     status; and the readings of sensors not every house has (None: no such sensor, NaN: the
     sensor gave nothing).
 
-    Observations are keyed by ``time``: ``k`` is the plant's count of its observations
-    (the simulator's step index), for diagnostics only; no forecaster, estimator, fault
-    wrapper, supervisor or controller reads it (they go by ``time``).
+    Observations are keyed by ``time``, as a real house's readings are: nothing in the
+    loop may rely on a simulator's step index.
 
     The grid defaults to down: this package keeps a house through an outage, and a house
     that does not say is run as if it had none."""
 
-    k: int
     time: pd.Timestamp
     t_fr_c: float
     e_bat_wh: float

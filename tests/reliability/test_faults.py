@@ -105,7 +105,7 @@ def test_long_outage_of_the_fridge_sensor_goes_to_the_safe_default():
 
     def step(k: int, t: float):
         served = None if not decisions else Served(decisions[-1].command.u_fr, 0, 0.0, 0.0)
-        obs = Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0, served=served)
+        obs = Observation(time=exo.times[k], t_fr_c=t, e_bat_wh=4000.0, served=served)
         return sup.decide(obs, fc, estimator.estimate(obs, fc))
 
     for k in range(12):

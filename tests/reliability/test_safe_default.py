@@ -145,7 +145,7 @@ def _steps(sup: Supervisor, exo: Exogenous, readings: list[tuple[float, float]])
     out = []
     for k, (t, e) in enumerate(readings):
         served = _served(out[-1][0]) if out else None
-        obs = Observation(k=k, time=exo.times[k], t_fr_c=t, e_bat_wh=e, served=served)
+        obs = Observation(time=exo.times[k], t_fr_c=t, e_bat_wh=e, served=served)
         fc = forecaster.forecast(exo.times[k], obs)
         estimate = estimator.estimate(obs, fc)
         out.append((sup.decide(obs, fc, estimate), (estimate.t_fr_c, estimate.e_bat_wh)))
@@ -197,13 +197,13 @@ def test_a_visible_battery_that_cannot_carry_the_compressor_is_not_asked_to(day)
                      steps_per_day=144, limits=SupervisorConfig(max_estimate_steps=0))
     estimator = ModelEstimator(estimator_model(DAY, prior_t_fr_c=3.9))
     night = Forecast(np.zeros(144), np.full(144, 30.0), np.zeros(144))
-    obs = Observation(k=0, time=exo.times[0], t_fr_c=NAN, e_bat_wh=model.battery.e_lo_wh)
+    obs = Observation(time=exo.times[0], t_fr_c=NAN, e_bat_wh=model.battery.e_lo_wh)
     assert safe_cooling(3.9, 0, 30.0, model) == 1
     first = estimator.estimate(obs, night)
     empty = sup.decide(obs, night, first)
     assert empty.source is DecisionSource.SAFE_DEFAULT and empty.command.u_fr == 0
     assert (first.t_fr_c, first.e_bat_wh) == (3.9, model.battery.e_lo_wh)
-    obs = replace(obs, k=1, e_bat_wh=4000.0, served=_served(empty))
+    obs = replace(obs, e_bat_wh=4000.0, served=_served(empty))
     second = estimator.estimate(obs, night)
     full = sup.decide(obs, night, second)
     # propagated without the run that was not commanded; charged, it cools now

@@ -79,7 +79,7 @@ def _mpc(solve, deadline: float | None = DEADLINE) -> MPCController:
 
 
 def _inputs(k: int) -> tuple[Observation, Forecast]:
-    obs = Observation(k=k, time=NOW + pd.Timedelta(minutes=10 * k), t_fr_c=2.0,
+    obs = Observation(time=NOW + pd.Timedelta(minutes=10 * k), t_fr_c=2.0,
                       e_bat_wh=4000.0)
     fc = Forecast(np.zeros(N), np.full(N, 28.0), np.zeros(N))
     return obs, fc
@@ -229,7 +229,7 @@ def test_nothing_waits_for_an_abandoned_solve_at_exit(spin):
         n = model.n
         fc = Forecast(np.zeros(n), np.full(n, 28.0), np.zeros(n))
         now = pd.Timestamp("2017-09-11T00:00:00-05:00")
-        d = mpc.decide(Observation(k=0, time=now, t_fr_c=2.0, e_bat_wh=4000.0), fc)
+        d = mpc.decide(Observation(time=now, t_fr_c=2.0, e_bat_wh=4000.0), fc)
         print(d.source.value, d.status.value)
     """)
     t0 = time.perf_counter()

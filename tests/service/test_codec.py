@@ -80,7 +80,7 @@ served = st.none() | st.builds(
     Served, st.integers(0, 1), st.integers(0, 1), st.floats(0, 1e4), st.floats(0, 1e4),
     st.booleans())
 observations = st.builds(
-    Observation, k=st.just(0), time=times, t_fr_c=readings(*T_FR_RANGE_C),
+    Observation, time=times, t_fr_c=readings(*T_FR_RANGE_C),
     e_bat_wh=readings(0, 10 * CAPACITY_WH), t_fr_age_s=readings(0, 1e6),
     e_bat_age_s=readings(0, 1e6), pv_last_wh=readings(0, 1e4), served=served,
     grid=st.sampled_from(GridStatus), t_house_c=st.none() | readings(*T_HOUSE_RANGE_C),
@@ -101,7 +101,7 @@ def test_an_observation_is_read_back_as_it_was_written(obs):
 def test_the_example_of_service_md_reads_without_a_reason():
     obs, reasons = parse(valid())
     assert reasons == []
-    assert same(obs, Observation(k=0, time=T0, t_fr_c=3.2, e_bat_wh=1450.0, pv_last_wh=0.0,
+    assert same(obs, Observation(time=T0, t_fr_c=3.2, e_bat_wh=1450.0, pv_last_wh=0.0,
                                  served=Served(1, 0, 0.0, 12.5), grid=GridStatus.DOWN,
                                  t_house_c=27.1, pv_w=0.0))
 
@@ -131,7 +131,7 @@ def test_the_status_names_the_mode_and_the_last_step():
 
 
 def test_a_time_without_a_zone_is_not_written():
-    obs = Observation(k=0, time=pd.Timestamp("2017-09-11"), t_fr_c=3.0, e_bat_wh=1.0)
+    obs = Observation(time=pd.Timestamp("2017-09-11"), t_fr_c=3.0, e_bat_wh=1.0)
     with pytest.raises(ValueError, match="no time zone"):
         observation_payload(obs)
 

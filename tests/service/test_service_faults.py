@@ -145,7 +145,7 @@ class Driver:
 
 
 def _obs(t: pd.Timestamp, t_fr_c: float = 3.0) -> bytes:
-    return observation_payload(Observation(k=0, time=t, t_fr_c=t_fr_c, e_bat_wh=1200.0))
+    return observation_payload(Observation(time=t, t_fr_c=t_fr_c, e_bat_wh=1200.0))
 
 
 def _ran_steps(state: Path) -> int:

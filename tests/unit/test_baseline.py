@@ -21,7 +21,7 @@ def _shed_step(charges_when_shed: bool):
     """A warm fridge, 5 Wh of PV and a battery at its floor: the compressor and 100 Wh of
     lights cannot be covered, so every load is shed."""
     ctrl = BaselineController(MODEL, charges_when_shed=charges_when_shed)
-    obs = Observation(k=0, time=pd.Timestamp("2017-09-11 12:00", tz="-05:00"), t_fr_c=6.0,
+    obs = Observation(time=pd.Timestamp("2017-09-11 12:00", tz="-05:00"), t_fr_c=6.0,
                       e_bat_wh=MODEL.battery.e_lo_wh)
     one = np.ones(144)
     fc = Forecast(pv_wh=5.0 * one, t_house_c=30.0 * one, secondary_wh=100.0 * one)

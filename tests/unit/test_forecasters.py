@@ -48,11 +48,10 @@ def flat(exo):
                    pv_clearsky_wh=np.full(n, 125.0))
 
 
-def at(forecaster, exo, k, obs_k=None):
-    """The forecast made at the start of step ``k`` (the observation says ``obs_k``)."""
+def at(forecaster, exo, k):
+    """The forecast made at the start of step ``k``."""
     now = exo.times[k]
-    return forecaster.forecast(now, Observation(k if obs_k is None else obs_k, now,
-                                                np.nan, np.nan))
+    return forecaster.forecast(now, Observation(now, np.nan, np.nan))
 
 
 def persistence(exo, mode, horizon=H):
@@ -308,12 +307,6 @@ def test_the_indoor_forecast_reads_the_state_now_yesterdays_weather_and_the_clea
         assert not np.array_equal(a, b), change
 
 
-def test_forecasts_go_by_time_not_by_the_observations_index(exo):
-    for f in [*_measured_forecasters(exo), noisy(exo, pv_error_pct=30.0)]:
-        a, b = at(f, exo, 200), at(f, exo, 200, obs_k=0)
-        assert np.array_equal(a.pv_wh, b.pv_wh) and np.array_equal(a.t_house_c, b.t_house_c)
-
-
 # --- clear sky -----------------------------------------------------------------------------
 
 
@@ -358,7 +351,7 @@ def _lead_sums(exo, **fields):
     for s, seed in enumerate(SEEDS):
         f = noisy(exo, seed=seed, **fields)
         for k in range(0, exo.n_steps, 3):
-            fc = f.forecast(times[k], Observation(k, times[k], np.nan, np.nan)).pv_wh
+            fc = f.forecast(times[k], Observation(times[k], np.nan, np.nan)).pv_wh
             for i, lead in enumerate(LEADS):
                 t = truth[k + lead - 1]
                 if t > 0:

@@ -34,7 +34,7 @@ def _model(**changes) -> EstimatorModel:
 
 def _obs(k: int, t_fr: float, e_bat: float, served: Served | None = None, t_age: float = 0.0,
          e_age: float = 0.0) -> Observation:
-    return Observation(k=k, time=T0 + pd.Timedelta(minutes=10 * k), t_fr_c=t_fr, e_bat_wh=e_bat,
+    return Observation(time=T0 + pd.Timedelta(minutes=10 * k), t_fr_c=t_fr, e_bat_wh=e_bat,
                        t_fr_age_s=t_age, e_bat_age_s=e_age, served=served)
 
 

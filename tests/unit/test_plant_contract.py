@@ -6,9 +6,8 @@ memory bounded and never overwrites a part."""
 
 from __future__ import annotations
 
-import ast
+import dataclasses
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -141,48 +140,23 @@ def test_a_plant_without_a_simulator_leaves_the_simulation_only_columns_unknown(
 
 # --- keyed by time ----------------------------------------------------------------------------
 
-class Renumbered:
-    """A plant whose observations carry a meaningless ``k``."""
-
-    def __init__(self, plant, k):
-        self.plant, self.k = plant, k
-
-    def observe(self, now):
-        return replace(self.plant.observe(now), k=self.k)
-
-    def apply(self, command, now):
-        return self.plant.apply(command, now)
-
-
-def test_forecasts_and_frozen_sensors_go_by_time_not_by_k(exo):
+def test_an_observation_is_keyed_by_time_alone(exo):
+    """No simulator's index travels with an observation (a real house has none): the
+    forecaster goes by the time, the frozen-sensor fault ages a reading by the time."""
+    assert "k" not in {f.name for f in dataclasses.fields(Observation)}
     perfect = PerfectForecaster(exo, H)
     for k in (0, 37, 143):
         now = exo.times[k]
-        a = perfect.forecast(now, Observation(k, now, 2.0, 4000.0))
-        b = perfect.forecast(now, Observation(-5, now, 2.0, 4000.0))
-        assert np.array_equal(a.pv_wh, exo.pv_wh[k:k + H]) and np.array_equal(a.pv_wh, b.pv_wh)
+        fc = perfect.forecast(now, Observation(now, 2.0, 4000.0))
+        assert np.array_equal(fc.pv_wh, exo.pv_wh[k:k + H])
     faults = FaultConfig(sensor_stale_rate=0.2, stale_steps=3, seed=4)
-    true_k = FaultySensors(SimulatedPlant.of(DAY, exo), faults, STEP)
-    no_k = FaultySensors(Renumbered(SimulatedPlant.of(DAY, exo), 0), faults, STEP)
+    plant = FaultySensors(SimulatedPlant.of(DAY, exo), faults, STEP)
     ages = []
     for now in exo.times[:60]:
-        a, b = true_k.observe(now), no_k.observe(now)
-        assert (a.t_fr_c, a.t_fr_age_s, a.e_bat_age_s) == (b.t_fr_c, b.t_fr_age_s, b.e_bat_age_s)
-        ages.append(a.t_fr_age_s)
-        for p in (true_k, no_k):
-            p.apply(Command(u_fr=0, u_s=0), now)
+        ages.append(plant.observe(now).t_fr_age_s)
+        plant.apply(Command(u_fr=0, u_s=0), now)
     # a spell of 3 steps: the frozen reading is 0, 600 and 1200 s old, then fresh again
     assert set(ages) <= {0.0, 600.0, 1200.0} and 1200.0 in ages
-
-
-def test_no_controller_side_module_reads_an_observations_k():
-    files = [*sorted((PACKAGE / "forecast").glob("*.py")),
-             *sorted((PACKAGE / "estimate").glob("*.py")),
-             *sorted((PACKAGE / "control").rglob("*.py")), PACKAGE / "sim" / "faults.py"]
-    reads = [f"{f.relative_to(PACKAGE)}:{n.lineno}" for f in files
-             for n in ast.walk(ast.parse(f.read_text()))
-             if isinstance(n, ast.Attribute) and n.attr == "k"]
-    assert not reads, reads
 
 
 # --- commands are leases ----------------------------------------------------------------------

@@ -81,7 +81,7 @@ def test_the_safe_default_judges_the_compressor_on_the_forecast_without_the_marg
                      steps_per_day=144, limits=SupervisorConfig(), robust=robust)
     sunny = Forecast(np.full(144, 200.0), np.full(144, 30.0), np.zeros(144))
     t = pd.Timestamp("2017-09-11 12:00", tz="-05:00")
-    obs = Observation(k=0, time=t, t_fr_c=float("nan"), e_bat_wh=model.battery.e_lo_wh)
+    obs = Observation(time=t, t_fr_c=float("nan"), e_bat_wh=model.battery.e_lo_wh)
     est = StateEstimate(3.9, 2.0, model.battery.e_lo_wh, 0.0, StateSource.PRIOR,
                         StateSource.MEASURED)
     d = sup.decide(obs, sunny, est)

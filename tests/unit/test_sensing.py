@@ -97,15 +97,15 @@ def test_the_anchor_is_a_reading_of_full_and_open_loop_between():
                          full_wh=DAY.battery.capacity_wh, start_wh=DAY.battery.capacity_wh)
     fc = Forecast(np.zeros(1), np.full(1, 28.0), np.zeros(1))
     t = pd.Timestamp("2017-09-11", tz="-05:00")
-    first = est.estimate(Observation(0, t, 2.0, 123.0), fc)  # the gauge's 123 is not there
+    first = est.estimate(Observation(t, 2.0, 123.0), fc)  # the gauge's 123 is not there
     assert (first.e_bat_wh, first.e_bat_source) == (DAY.battery.capacity_wh,
                                                      StateSource.MEASURED)
     served = Served(0, 0, charge_wh=0.0, discharge_wh=90.0)
-    second = est.estimate(Observation(1, t, 2.0, 123.0, served=served), fc)
+    second = est.estimate(Observation(t, 2.0, 123.0, served=served), fc)
     assert second.e_bat_source is StateSource.OPEN_LOOP
     assert second.e_bat_wh == pytest.approx(DAY.battery.capacity_wh - 90.0 / 0.9)
     full = Served(0, 0, charge_wh=10.0, discharge_wh=0.0, battery_full=True)
-    third = est.estimate(Observation(2, t, 2.0, 123.0, served=full), fc)
+    third = est.estimate(Observation(t, 2.0, 123.0, served=full), fc)
     assert (third.e_bat_wh, third.e_bat_source) == (DAY.battery.capacity_wh,
                                                      StateSource.MEASURED)
 
@@ -148,7 +148,7 @@ def test_a_gauge_less_battery_starts_from_its_stated_charge_not_from_full():
                       estimator={"battery_sensor": False})
     fc = Forecast(np.zeros(1), np.full(1, 28.0), np.zeros(1))
     t = pd.Timestamp("2017-09-11", tz="-05:00")
-    first = make_estimator(cfg).estimate(Observation(0, t, 2.0, float("nan")), fc)
+    first = make_estimator(cfg).estimate(Observation(t, 2.0, float("nan")), fc)
     assert (first.e_bat_wh, first.e_bat_source) == (1500.0, StateSource.OPEN_LOOP)
     ts = run_scenario(resolve_scenario(cfg, "mpc")).timeseries
     np.testing.assert_allclose(ts["est_e_bat_wh"], ts["e_bat_wh"], rtol=0, atol=1e-6)

@@ -105,8 +105,7 @@ class StormWatch:
 
 def observation_payload(obs: Observation) -> bytes:
     """``house/state``: NaN readings are ``null`` (strict JSON has no NaN) and a sensor the
-    house lacks (None) is left out, so :func:`parse_observation` gives ``obs`` back (with
-    ``k = 0``: the plant's counter is not sent, no reader of an observation uses it)."""
+    house lacks (None) is left out, so :func:`parse_observation` gives ``obs`` back."""
     doc: dict[str, Any] = {
         "time": _time_text(obs.time),
         "t_fr_c": _number_or_null(obs.t_fr_c), "t_fr_age_s": _number_or_null(obs.t_fr_age_s),
@@ -180,7 +179,7 @@ def parse_observation(payload: bytes, expected_time: pd.Timestamp | None, step_s
     inf = math.inf
     e_hi_wh = E_BAT_RANGE_CAPACITIES * e_bat_max_wh
     obs = Observation(
-        k=0, time=time,
+        time=time,
         t_fr_c=_reading(obj, "t_fr_c", *T_FR_RANGE_C, reasons),
         e_bat_wh=_reading(obj, "e_bat_wh", 0.0, e_hi_wh, reasons),
         t_fr_age_s=_reading(obj, "t_fr_age_s", 0.0, inf, reasons),

@@ -114,7 +114,7 @@ def missing_observation(now: pd.Timestamp) -> Observation:
     """A step's observation when the house said nothing usable for it: every reading
     missing, nothing known served, the grid not said (down)."""
     nan = math.nan
-    return Observation(k=0, time=now, t_fr_c=nan, e_bat_wh=nan, t_fr_age_s=nan,
+    return Observation(time=now, t_fr_c=nan, e_bat_wh=nan, t_fr_age_s=nan,
                        e_bat_age_s=nan)
 
 

@@ -368,7 +368,7 @@ def warm_up(scenario: Scenario, exo: Exogenous) -> None:
     part's step the safe default, and the service must not die before it."""
     cfg = scenario.config
     now = exo.times[0]
-    obs = Observation(k=0, time=now, t_fr_c=cfg.fridge.initial_temp_c,
+    obs = Observation(time=now, t_fr_c=cfg.fridge.initial_temp_c,
                       e_bat_wh=cfg.battery.initial_energy_wh)
     try:
         forecast = forecaster_of(cfg, exo).forecast(now, obs)

@@ -185,7 +185,7 @@ class SimulatedPlant:
     def observe(self, now: pd.Timestamp) -> Observation:
         k, exo = self._step(now), self.exo
         pv_last = exo.pv_wh[k - 1] if k else float("nan")
-        return Observation(k=k, time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
+        return Observation(time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
                            pv_last_wh=pv_last, served=self._served, grid=GridStatus.DOWN,
                            t_house_c=float(exo.t_house_c[k]),
                            pv_w=float(pv_last) * self._to_w)
