@@ -138,3 +138,16 @@ def auth_broker(tmp_path: Path) -> Iterator[Broker]:
     b.start()
     yield b
     b.stop()
+
+
+@pytest.fixture
+def nodelay_broker(broker: Broker) -> Broker:
+    """The test's broker with ``set_tcp_nodelay true``: without it mosquitto holds the
+    ``house/state`` that follows a QoS 0 ``house/clock`` until the service's delayed TCP
+    acknowledgement, ~40 ms, a third of a step at the service tests' speeds (SERVICE.md,
+    "One step")."""
+    broker.stop()
+    broker.conf.write_text(broker.conf.read_text() + "set_tcp_nodelay true\n")
+    broker.start()
+    return broker
+

@@ -16,7 +16,6 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import pandas as pd
 import pytest
@@ -33,26 +32,12 @@ from resilient_hems.service.serve import keep_scenario
 from resilient_hems.sim.record import Col
 from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 
-if TYPE_CHECKING:
-    from conftest import Broker
-
 DAY_STEPS = 144
 SPEED_DAY = 4000.0  # a 600-s step in 0.15 s: a day in 21.6 s
 RUN_TIMEOUT_S = 60.0
 LOCKSTEP_WAIT_S = 5.0
 ENV = {**os.environ, "PYTHONPATH": str(Path(resilient_hems.__file__).parents[1])}
 TIMING = ("solve_time_s",)  # wall-clock measurements: they differ between any two runs
-
-
-@pytest.fixture
-def quick_broker(broker: Broker) -> Broker:
-    """The test's broker with ``set_tcp_nodelay true``: without it mosquitto holds the
-    ``house/state`` that follows a QoS 0 ``house/clock`` until the service's delayed TCP
-    acknowledgement, ~40 ms, a third of a step at these speeds (SERVICE.md, "One step")."""
-    broker.stop()
-    broker.conf.write_text(broker.conf.read_text() + "set_tcp_nodelay true\n")
-    broker.start()
-    return broker
 
 
 def _config(folder: Path, days: float = 1.0) -> Path:
@@ -131,7 +116,7 @@ def _finish(proc: subprocess.Popen[bytes], folder: Path, name: str) -> str:
 
 
 def test_a_day_over_mqtt_commands_and_scores_as_the_in_process_simulation(
-        tmp_path, quick_broker):
+        tmp_path, nodelay_broker):
     """Baseline and MPC side by side (two houses, two services, one broker): each log is
     the in-process simulation's time series, column by column but for the solve's wall
     time, and its metrics.json its metrics. Each house waits up to LOCKSTEP_WAIT_S for a
@@ -139,10 +124,10 @@ def test_a_day_over_mqtt_commands_and_scores_as_the_in_process_simulation(
     instead of changing it (the service's time waits for the house's)."""
     config = _config(tmp_path)
     variants = ("baseline", "mpc")
-    services = {c: _serve(tmp_path, quick_broker.url, config, tmp_path / c, c, c, DAY_STEPS,
+    services = {c: _serve(tmp_path, nodelay_broker.url, config, tmp_path / c, c, c, DAY_STEPS,
                           f"serve_{c}") for c in variants}
-    _wait_online(quick_broker.url, list(variants))
-    houses = {c: _house(tmp_path, quick_broker.url, config, c, SPEED_DAY, "--command-wait-s",
+    _wait_online(nodelay_broker.url, list(variants))
+    houses = {c: _house(tmp_path, nodelay_broker.url, config, c, SPEED_DAY, "--command-wait-s",
                         f"{LOCKSTEP_WAIT_S:g}") for c in variants}
     for c in variants:
         assert f"the log holds {DAY_STEPS} steps (0 missed)" in _finish(
@@ -214,7 +199,7 @@ def _stretches(where: list[int], bridge: int = 0) -> list[list[int]]:
 
 
 def test_a_service_killed_and_restarted_resumes_its_log_while_the_house_ran_alone(
-        tmp_path, quick_broker):
+        tmp_path, nodelay_broker):
     """kill -9 mid-run, then the same command again (with the status page): the log has
     one row per step from the first to the K-th, the steps the service was away are
     missed rows, and the house's truth of them shows it followed its own rule once its
@@ -222,13 +207,13 @@ def test_a_service_killed_and_restarted_resumes_its_log_while_the_house_ran_alon
     config, state, steps = _config(tmp_path), tmp_path / "state", 110
     lease = load_config(config).supervisor.command_lease_steps
     step_wall_s = 600 / SPEED_DAY
-    first = _serve(tmp_path, quick_broker.url, config, state, "k", "mpc", steps, "serve_1")
-    _wait_online(quick_broker.url, ["k"])
-    house = _house(tmp_path, quick_broker.url, config, "k", SPEED_DAY)
+    first = _serve(tmp_path, nodelay_broker.url, config, state, "k", "mpc", steps, "serve_1")
+    _wait_online(nodelay_broker.url, ["k"])
+    house = _house(tmp_path, nodelay_broker.url, config, "k", SPEED_DAY)
     _wait_ran(state, 15, first, tmp_path, "serve_1")
     first.send_signal(signal.SIGKILL)
     assert first.wait(10) == -signal.SIGKILL
-    second = _serve(tmp_path, quick_broker.url, config, state, "k", "mpc", steps, "serve_2",
+    second = _serve(tmp_path, nodelay_broker.url, config, state, "k", "mpc", steps, "serve_2",
                     "--http", "0")
     status = _status_json(tmp_path, "serve_2")
     assert status["mode"]["value"] == "outage" and status["grid"]["value"] == "down"
@@ -261,22 +246,22 @@ def test_a_service_killed_and_restarted_resumes_its_log_while_the_house_ran_alon
     assert f"{len(where)} missed" in metrics["note"]
 
 
-def test_sigterm_ends_the_service_and_the_house_cleanly(tmp_path, quick_broker):
+def test_sigterm_ends_the_service_and_the_house_cleanly(tmp_path, nodelay_broker):
     """Each ends after its step, says offline, exits 0; the service writes its metrics."""
     config, state = _config(tmp_path), tmp_path / "state"
-    service = _serve(tmp_path, quick_broker.url, config, state, "s", "baseline", DAY_STEPS,
+    service = _serve(tmp_path, nodelay_broker.url, config, state, "s", "baseline", DAY_STEPS,
                      "serve_s")
-    _wait_online(quick_broker.url, ["s"])
-    house = _house(tmp_path, quick_broker.url, config, "s", SPEED_DAY)
+    _wait_online(nodelay_broker.url, ["s"])
+    house = _house(tmp_path, nodelay_broker.url, config, "s", SPEED_DAY)
     _wait_ran(state, 5, service, tmp_path, "serve_s")
     service.send_signal(signal.SIGTERM)
     assert "stopped by a signal" in _finish(service, tmp_path, "serve_s")
-    assert _retained(quick_broker.url, Topics("s").service_availability) == b"offline"
+    assert _retained(nodelay_broker.url, Topics("s").service_availability) == b"offline"
     metrics = json.loads((state / "metrics.json").read_text())
     assert metrics["steps"] >= 5 and metrics.keys() >= {"food_safe_usda", "food_safe_cdc"}
     house.send_signal(signal.SIGTERM)
     assert "(stopped)" in _finish(house, tmp_path, "house_s")
-    assert _retained(quick_broker.url, Topics("s").house_availability) == b"offline"
+    assert _retained(nodelay_broker.url, Topics("s").house_availability) == b"offline"
 
 
 runner = CliRunner()

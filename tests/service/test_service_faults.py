@@ -18,7 +18,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import pandas as pd
 import pytest
@@ -44,21 +43,9 @@ from resilient_hems.sim.plant import SimulatedPlant
 from resilient_hems.sim.record import Col
 from resilient_hems.studies.scenario import resolve_scenario
 
-if TYPE_CHECKING:
-    from conftest import Broker
-
 STEP_S = 600
 WAIT_S = 30.0  # generous: a loaded machine
 ENV = {**os.environ, "PYTHONPATH": str(Path(resilient_hems.__file__).parents[1])}
-
-
-@pytest.fixture
-def nodelay_broker(broker: Broker) -> Broker:
-    """The test's broker with ``set_tcp_nodelay true`` (as test_serve.py's quick_broker)."""
-    broker.stop()
-    broker.conf.write_text(broker.conf.read_text() + "set_tcp_nodelay true\n")
-    broker.start()
-    return broker
 
 
 def _config(folder: Path, days: float = 1.0) -> Path:
