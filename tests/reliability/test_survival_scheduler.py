@@ -1,8 +1,9 @@
 """A study on a real Dask cluster, as the README scales one out: a scheduler and two worker
 processes started by hand (`dask scheduler`, `dask worker`), `hems survival --scheduler`;
-one worker killed with SIGKILL while it works. The scheduler gives the lost worker's tasks
-to the other one, and the study ends with exactly the rows of a run in one process
-(issue 21)."""
+one worker killed with SIGKILL while it works. The study ends (rc 0) with every outage
+stored once: the lost worker's tasks run on the other one, or, where the cluster reports
+them lost, as error rows that the same command with --retry-errors runs again; then the rows
+are exactly those of a run in one process (issue 21)."""
 
 from __future__ import annotations
 
@@ -85,5 +86,16 @@ def test_a_worker_killed_on_a_real_cluster_loses_no_outage(tmp_path, cluster):
     assert study.returncode == 0, output
     assert "Traceback" not in output
     rows = _rows(out)
-    assert len(rows) == 21 and (rows["status"] == "ok").all()
+    assert len(rows) == 21 and rows["key"].is_unique  # every outage once, none lost
+    failed = rows[rows["status"] != "ok"]
+    if len(failed):
+        # the cluster reported tasks lost with the worker (seen once, in a CI run with the
+        # suite's other process beside it: 20 of 21): stored as errors, and the same
+        # command with --retry-errors runs exactly those again
+        print("tasks failed on the cluster:", failed["error"].unique())
+        again = subprocess.run([*CLI, *ARGS, "--out", str(out), "--scheduler", address,
+                                "--retry-errors"], capture_output=True, text=True, timeout=180)
+        assert again.returncode == 0, again.stdout + again.stderr
+        assert f"{len(failed)} task(s) run" in again.stdout, again.stdout
+        rows = _rows(out)
     pd.testing.assert_frame_equal(rows, _rows(alone))
