@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -92,7 +93,9 @@ def test_a_worker_killed_on_a_real_cluster_loses_no_outage(tmp_path, cluster):
         # the cluster reported tasks lost with the worker (seen once, in a CI run with the
         # suite's other process beside it: 20 of 21): stored as errors, and the same
         # command with --retry-errors runs exactly those again
-        print("tasks failed on the cluster:", failed["error"].unique())
+        # a warning, so that CI's summary shows what the cluster said
+        warnings.warn(f"tasks failed on the cluster: {list(failed['error'].unique())}",
+                      stacklevel=1)
         again = subprocess.run([*CLI, *ARGS, "--out", str(out), "--scheduler", address,
                                 "--retry-errors"], capture_output=True, text=True, timeout=180)
         assert again.returncode == 0, again.stdout + again.stderr
