@@ -45,7 +45,7 @@ from resilient_hems.service.codec import (
     parse_command,
 )
 from resilient_hems.service.mqtt import MqttLink
-from resilient_hems.sim.faults import FaultySensors
+from resilient_hems.sim.loop import sensors_of
 from resilient_hems.sim.plant import Plant, PlantStep, SimulatedPlant
 from resilient_hems.sim.record import DTYPES, NO_PV_FORECAST, SIM_ONLY, Col, step_record
 
@@ -143,9 +143,7 @@ class House:
     def __init__(self, cfg: ScenarioConfig, exo: Exogenous) -> None:
         self.cfg, self.exo = cfg, exo
         self.plant = SimulatedPlant.of(cfg, exo)
-        step = cfg.simulation.step_s
-        self.sensors: Plant = (FaultySensors(self.plant, cfg.faults, step)
-                               if cfg.faults.active else self.plant)
+        self.sensors: Plant = sensors_of(cfg, self.plant)
         self.tz = exo.times.tz
         self._heard = threading.Condition()
         self._newest: tuple[Command, pd.Timestamp] | None = None

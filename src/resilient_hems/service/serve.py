@@ -38,9 +38,6 @@ from resilient_hems.control.mpc.problem import Plan
 from resilient_hems.control.supervisor import Supervisor
 from resilient_hems.estimate import make_estimator
 from resilient_hems.exogenous import Exogenous, build_exogenous
-from resilient_hems.forecast.base import Forecaster
-from resilient_hems.forecast.factory import make_forecaster
-from resilient_hems.forecast.faulty import FaultyForecaster
 from resilient_hems.messages import GridStatus, Observation
 from resilient_hems.metrics import food_metrics, run_metrics
 from resilient_hems.service.clock import LiveClock
@@ -49,7 +46,7 @@ from resilient_hems.service.house import CONNECT_TIMEOUT_S, client_id
 from resilient_hems.service.log import MISSED_ERROR, ServiceLog
 from resilient_hems.service.mqtt import parse_broker_url
 from resilient_hems.service.remote import RemotePlant, Stopped
-from resilient_hems.sim.loop import run_loop
+from resilient_hems.sim.loop import forecaster_of, run_loop
 from resilient_hems.sim.record import DTYPES, MAY_BE_NAN, Col, StepRecord
 from resilient_hems.studies.scenario import Scenario
 
@@ -376,12 +373,6 @@ def warm_up(scenario: Scenario, exo: Exogenous) -> None:
         make_controller(scenario.run).decide(obs, forecast, estimate)
     except Exception as exc:  # the loop handles the part's failure at its step
         log.warning("warm-up step failed (%s: %s); going on", type(exc).__name__, exc)
-
-
-def forecaster_of(cfg: ScenarioConfig, exo: Exogenous) -> Forecaster:
-    """The scenario's forecaster, with its faults, as ``sim.loop.run_closed_loop`` has it."""
-    forecaster: Forecaster = make_forecaster(cfg, exo)
-    return FaultyForecaster(forecaster, cfg.faults) if cfg.faults.active else forecaster
 
 
 def serve(scenario: Scenario, url: str, state_dir: Path, *, speed: float | None = None,

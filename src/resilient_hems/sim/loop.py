@@ -187,6 +187,19 @@ def run_loop(plant: Plant, forecaster: Forecaster, estimator: Estimator,
     sink.close()
 
 
+def sensors_of(cfg: ScenarioConfig, plant: Plant) -> Plant:
+    """``plant`` as the scenario's controller side reads it: behind its sensor faults
+    (``[faults]``) when it has any."""
+    return FaultySensors(plant, cfg.faults, cfg.simulation.step_s) if cfg.faults.active else plant
+
+
+def forecaster_of(cfg: ScenarioConfig, exo: Exogenous) -> Forecaster:
+    """The scenario's forecaster (``[forecast]``), behind its forecast faults when it has
+    any."""
+    forecaster: Forecaster = make_forecaster(cfg, exo)
+    return FaultyForecaster(forecaster, cfg.faults) if cfg.faults.active else forecaster
+
+
 def run_closed_loop(
     cfg: ScenarioConfig,
     controller: Supervisor,
@@ -198,12 +211,8 @@ def run_closed_loop(
     and estimator (``[estimator]``); the run's time series (its schema is checked where it
     is consumed, :func:`resilient_hems.metrics.run_metrics`, once a run)."""
     step = cfg.simulation.step_s
-    plant: Plant = SimulatedPlant.of(cfg, exo)
-    forecaster: Forecaster = make_forecaster(cfg, exo)
-    if cfg.faults.active:
-        plant = FaultySensors(plant, cfg.faults, step)
-        forecaster = FaultyForecaster(forecaster, cfg.faults)
     sink = FrameSink() if sink is None else sink
-    run_loop(plant, forecaster, make_estimator(cfg), controller,
+    run_loop(sensors_of(cfg, SimulatedPlant.of(cfg, exo)), forecaster_of(cfg, exo),
+             make_estimator(cfg), controller,
              SimClock(exo.times[:exo.n_steps], step), sink, progress, cfg.supervisor)
     return sink.frame()
