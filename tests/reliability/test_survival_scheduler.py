@@ -1,18 +1,21 @@
 """A study on a real Dask cluster, as the README scales one out: a scheduler and two worker
 processes started by hand (`dask scheduler`, `dask worker`), `hems survival --scheduler`;
-one worker killed with SIGKILL while it works. The study ends (rc 0) with every outage
-stored once: the lost worker's tasks run on the other one, or, where the cluster reports
-them lost, as error rows that the same command with --retry-errors runs again; then the rows
-are exactly those of a run in one process (issue 21)."""
+every worker that holds what the study's tasks share (the year's weather) killed with
+SIGKILL while the study runs, and a fresh worker started if none is left. The study ends
+(rc 0) with every outage stored once, exactly the rows of a run in one process (issue 21).
+
+Before the shared value was a task's result it was scattered: the cluster's memory manager
+keeps one copy of a value no task waits for at the moment, and the copy lost with its
+worker failed every task after it (one CI run stored 20 of 21 outages as errors)."""
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -36,20 +39,26 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _worker(address: str) -> subprocess.Popen:
+    """A single-threaded worker of the scheduler at ``address``, its own process."""
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                             "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                             "--death-timeout", "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 @pytest.fixture
 def cluster():
     """A scheduler and two single-threaded workers, each its own process; yields the
-    scheduler's address and the workers' processes."""
+    scheduler's address and the workers' processes (a list a test may add to: every one
+    is killed at the end)."""
     address = f"tcp://127.0.0.1:{_free_port()}"
     port = address.rsplit(":", 1)[1]
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
     scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler",
                                   "--host", "127.0.0.1", "--port", port, "--no-dashboard"],
                                  **quiet)
-    workers = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
-                                 "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                                 "--death-timeout", "60"], **quiet)
-               for _ in range(2)]
+    workers = [_worker(address) for _ in range(2)]
     try:
         with Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=60)
@@ -75,30 +84,31 @@ def test_a_worker_killed_on_a_real_cluster_loses_no_outage(tmp_path, cluster):
     out = tmp_path / "cluster"
     study = subprocess.Popen([*CLI, *ARGS, "--out", str(out), "--scheduler", address],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    parts = out / "outages.parquet"
-    deadline = time.monotonic() + 120
-    while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline:
-        assert study.poll() is None, study.stdout.read() if study.stdout else ""
-        time.sleep(0.05)
-    victim = psutil.Process(workers[0].pid)
-    assert victim.is_running()
-    victim.send_signal(signal.SIGKILL)
-    output, _ = study.communicate(timeout=180)
+    try:
+        parts = out / "outages.parquet"
+        deadline = time.monotonic() + 120
+        while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline:
+            assert study.poll() is None, study.stdout.read() if study.stdout else ""
+            time.sleep(0.05)
+        with Client(address, timeout=30) as probe:
+            holders = {a for key, where in probe.who_has().items()
+                       if str(key).startswith("survival-shared-") for a in where}
+            pids = probe.run(os.getpid)
+        assert holders, "the study's shared value is on no worker"
+        for address_ in holders:
+            victim = psutil.Process(pids[address_])
+            assert victim.is_running()
+            victim.send_signal(signal.SIGKILL)
+        if len(holders) == len(workers):  # none left: the study needs a worker to go on
+            workers.append(_worker(address))
+        output, _ = study.communicate(timeout=180)
+    finally:  # a test that fails or times out leaves no study behind
+        if study.poll() is None:
+            study.kill()
+            study.wait()
     assert study.returncode == 0, output
     assert "Traceback" not in output
     rows = _rows(out)
     assert len(rows) == 21 and rows["key"].is_unique  # every outage once, none lost
-    failed = rows[rows["status"] != "ok"]
-    if len(failed):
-        # the cluster reported tasks lost with the worker (seen once, in a CI run with the
-        # suite's other process beside it: 20 of 21): stored as errors, and the same
-        # command with --retry-errors runs exactly those again
-        # a warning, so that CI's summary shows what the cluster said
-        warnings.warn(f"tasks failed on the cluster: {list(failed['error'].unique())}",
-                      stacklevel=1)
-        again = subprocess.run([*CLI, *ARGS, "--out", str(out), "--scheduler", address,
-                                "--retry-errors"], capture_output=True, text=True, timeout=180)
-        assert again.returncode == 0, again.stdout + again.stderr
-        assert f"{len(failed)} task(s) run" in again.stdout, again.stdout
-        rows = _rows(out)
+    assert (rows["status"] == "ok").all(), rows.loc[rows["status"] != "ok", "error"].unique()
     pd.testing.assert_frame_equal(rows, _rows(alone))

@@ -21,11 +21,13 @@ processes started by the study (or an existing cluster, ``scheduler``, used as i
 connected to first, before the results folder is touched or anything is read, and one that
 does not answer within ``connect_timeout_s`` is a :class:`SchedulerError` naming the
 address), or, with ``workers = 0``, the same tasks one after another in this process. What
-the tasks share is scattered once to every worker; tasks of higher ``priority`` (the MPC's,
-long) are started first, so that both workers stay busy to the end. The local cluster's
-workers are children of this process: Dask ends them through a pipe watched by a Python
-thread, which cannot run while a task holds the GIL, so each worker also asks the kernel to
-kill it when this process dies (``dask_setup`` below, ``studies.workers``).
+the tasks share goes to the cluster once, as a task's result (so a worker's death cannot
+lose it: it is computed again), and each worker fetches it once; tasks of higher
+``priority`` (the MPC's, long) are started first, so that both workers stay busy to the
+end. The local cluster's workers are children of this process: Dask ends them through a
+pipe watched by a Python thread, which cannot run while a task holds the GIL, so each
+worker also asks the kernel to kill it when this process dies (``dask_setup`` below,
+``studies.workers``).
 
 Interrupted (KeyboardInterrupt: Ctrl-C, or what the command makes of SIGTERM), the study
 writes the rows it holds, closes its cluster and raises :class:`StudyInterrupted` saying how
@@ -50,6 +52,7 @@ import sys
 import threading
 import time
 import traceback
+import uuid
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
@@ -189,7 +192,7 @@ RunTask = Callable[[Any, Any], dict[str, Any]]
 @dataclass(frozen=True)
 class Plan:
     """A study's tasks, in order, and what every task is given besides itself (``shared``:
-    the weather), scattered once to each worker; ``base``, the scenario every task's
+    the weather), sent to the cluster once; ``base``, the scenario every task's
     layers apply on top of (the defaults and the user's TOML), is written as the folder's
     ``config.toml``."""
 
@@ -474,14 +477,25 @@ _SCHEDULER_LOGGERS = ("distributed", "distributed.scheduler", "distributed.batch
 """The loggers quieted while a local cluster closes after an interrupt."""
 
 
+def _shared_value(value: Any) -> Any:
+    """What a study's tasks share, as the result of a task (:func:`_run_cluster`)."""
+    return value
+
+
 def _run_cluster(tasks: Sequence[Task], run: RunTask, shared: Any, client: Client,
                  store: TaskStore, tick: Callable[[], None], label: str) -> None:
     from distributed import as_completed
 
     by_key = {f"{label}-{t.key}": t for t in tasks}
-    # one copy per worker instead of one per task (the year is 7.5 MB at 10 min); scattered
-    # as one object whatever it is (a dict or list would be scattered item by item)
-    [remote] = client.scatter([shared], broadcast=True, hash=False)
+    # Once to the cluster instead of once per task (the year is 7.5 MB at 10 min), as the
+    # result of a task rather than scattered data: the cluster's memory manager keeps one
+    # copy of a value no task waits for at the moment, and a scattered value lost with that
+    # worker is lost for good, failing every task after it (seen on a real cluster: 20 of
+    # 21); a task's result lost with a worker is computed again on one still alive.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sending large graph")
+        remote = client.submit(_shared_value, shared, key=f"{label}-shared-{uuid.uuid4().hex}",
+                               pure=False)
     # high priority first: the MPC's long tasks early keep both workers busy to the end
     futures = [client.submit(run, t, remote, key=k, priority=t.priority)
                for k, t in by_key.items()]
