@@ -78,6 +78,29 @@ def test_the_curve_and_resilience_hours_of_hand_made_times():
         (1, 0, 10.0), (2, 6, 30.0), (3, 12, 48.0)]
 
 
+def test_where_a_larger_system_survived_less_is_found_start_by_start():
+    starts = ["2017-01-01", "2017-01-02", "2017-01-03"]
+    a = _rows([(10.0, 20.0, 48.0), (30.0, 30.0, 48.0), (48.0, 48.0, 48.0)], size="A")
+    # B: more PV; the fridge unserved 5 h sooner on the second start, CDC 2 h sooner on
+    # the first; its third run failed, so that start is not compared
+    b = _rows([(10.0, 20.0, 46.0), (25.0, 31.0, 48.0), (1.0, 1.0, 1.0)],
+              status=["ok", "ok", "error"], size="B")
+    c = _rows([(12.0, 20.0, 48.0), (30.0, 30.0, 48.0), (48.0, 48.0, 48.0)], size="C")
+    rows = pd.concat([g.assign(start=starts) for g in (a, b, c)], ignore_index=True)
+    sizes = [PAPER_SIZES[n] for n in "ABC"]
+    found = {(e["smaller"], e["larger"], e["time"]): e for e in sv.size_order(rows, sizes, ["mpc"])}
+    # B (4 panels, 1 string) and C (3 panels, 2 strings): neither has all of the other
+    assert {(s, lg) for s, lg, _ in found} == {("A", "B"), ("A", "C")}
+    fridge = found["A", "B", "fridge_served_h"]
+    assert (fridge["starts"], fridge["starts_worse"], fridge["worst_start"],
+            fridge["worst_shortfall_h"]) == (2, 1, "2017-01-02", 5.0)
+    assert found["A", "B", "food_safe_cdc_h"]["worst_shortfall_h"] == 2.0
+    assert found["A", "B", "food_safe_usda_h"]["starts_worse"] == 0
+    assert found["A", "B", "food_safe_usda_h"]["worst_start"] is None
+    assert all(found["A", "C", t]["starts_worse"] == 0 for t in sv.CURVES.values())
+    assert found["A", "C", "fridge_served_h"]["starts"] == 3
+
+
 def test_a_failed_or_unknown_run_survives_nothing():
     rows = _rows([(48.0, 48.0, 48.0), (math.nan, math.nan, math.nan), (48.0, math.nan, 48.0),
                   (48.0, 48.0, 48.0)], status=["ok", "error", "ok", "ok"])

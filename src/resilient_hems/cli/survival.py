@@ -63,7 +63,8 @@ def _hours(x: float | None) -> str:
 def print_survival(summary: dict[str, Any]) -> None:
     """Per size and controller: the starts, the resilience hours (min/mean/max) and the
     shares surviving 1, 3 and 7 days (those within the study's outages) by each criterion;
-    then, if asked, the cheapest sizes."""
+    where a larger system survived less than a smaller one (``size_order``); then, if
+    asked, the cheapest sizes."""
     study = summary["study"]
     shown = [h for h in _SHOWN_H if h <= study["max_h"]] or [study["max_h"]]
     table = Table(title=f"{study['starts']} outage starts every {study['start_every_h']} h "
@@ -86,6 +87,12 @@ def print_survival(summary: dict[str, Any]) -> None:
                       "/".join(_hours(e[k]) for k in ("resilience_h_min", "resilience_h_mean",
                                                        "resilience_h_max")), *cells)
     out_console.print(table)
+    for e in summary.get("size_order", []):
+        if e["starts_worse"]:
+            out_console.print(
+                f"{e['larger']} survived less than {e['smaller']} ({e['controller']}, "
+                f"{e['time']}): {e['starts_worse']} of {e['starts']} starts, at worst "
+                f"{e['worst_shortfall_h']:.1f} h less from {e['worst_start'][:16]}")
     print_cheapest(summary.get("cheapest"), failed="tasks", runners_up=False)
 
 

@@ -414,6 +414,45 @@ def resilience_table(rows: pd.DataFrame, sizes: Sequence[System],
     return out
 
 
+def dominates(larger: System, smaller: System) -> bool:
+    """Whether ``larger`` has at least the PV and the storage of ``smaller`` (panels and
+    strings of the same parts), and more of one."""
+    return (larger.panels >= smaller.panels and larger.strings >= smaller.strings
+            and (larger.panels, larger.strings) != (smaller.panels, smaller.strings))
+
+
+def size_order(rows: pd.DataFrame, sizes: Sequence[System], controllers: Sequence[str]
+               ) -> list[dict[str, Any]]:
+    """Where more PV or storage survived less, on the same controller and start: one entry
+    per controller, pair of sizes of which the ``larger`` dominates the ``smaller``
+    (:func:`dominates`) and survival time (:data:`CURVES`' columns): ``starts`` compared
+    (both runs ok), ``starts_worse`` (the larger's time shorter), and for the worst of them
+    its ``worst_start`` and ``worst_shortfall_h`` (how much shorter [h]; None when no start
+    is worse). A larger system can survive less: the controller spends what it expects to
+    have (more secondary service on more PV, for instance), so these are to be explained,
+    not asserted away (REPRODUCTION.md)."""
+    out = []
+    for controller in controllers:
+        for small in sizes:
+            for large in sizes:
+                if not dominates(large, small):
+                    continue
+                a, b = (_group(rows, s.name, controller) for s in (small, large))
+                a, b = (g[g["status"] == "ok"].set_index("start") for g in (a, b))
+                both = a.index.intersection(b.index)
+                for column in CURVES.values():
+                    gap = (pd.to_numeric(a.loc[both, column], errors="coerce")
+                           - pd.to_numeric(b.loc[both, column], errors="coerce"))
+                    worse = gap[gap > _EPS_H]
+                    out.append({
+                        "controller": controller, "smaller": small.name, "larger": large.name,
+                        "time": column, "starts": len(both), "starts_worse": len(worse),
+                        "worst_start": str(worse.idxmax()) if len(worse) else None,
+                        "worst_shortfall_h": float(worse.max()) if len(worse) else None,
+                    })
+    return out
+
+
 def month_hour_table(rows: pd.DataFrame, sizes: Sequence[System],
                      controllers: Sequence[str]) -> list[dict[str, Any]]:
     """The heat map's cells: per size, controller, start month (1-12) and start hour (0-23,
@@ -607,8 +646,8 @@ def summarise(spec: SurvivalSpec, base: ScenarioConfig, rows: pd.DataFrame,
               weather: pd.DataFrame, n_tasks: int, computed: int, wall_s: float
               ) -> dict[str, Any]:
     """``survival.json``: ``study`` (what ran), ``curves`` (:func:`curve_rows`),
-    ``resilience`` (:func:`resilience_table`) and ``by_month_hour``
-    (:func:`month_hour_table`)."""
+    ``resilience`` (:func:`resilience_table`), ``by_month_hour``
+    (:func:`month_hour_table`) and ``size_order`` (:func:`size_order`)."""
     starts = outage_starts(weather, spec.start_every_h, spec.max_starts)
     status = rows["status"] if "status" in rows else pd.Series(dtype=object)
     return {
@@ -628,4 +667,5 @@ def summarise(spec: SurvivalSpec, base: ScenarioConfig, rows: pd.DataFrame,
         "curves": curve_rows(rows, spec.sizes, spec.controllers, spec.durations_h),
         "resilience": resilience_table(rows, spec.sizes, spec.controllers),
         "by_month_hour": month_hour_table(rows, spec.sizes, spec.controllers),
+        "size_order": size_order(rows, spec.sizes, spec.controllers),
     }
