@@ -47,12 +47,15 @@ then
   fi
 fi
 # The live service talks MQTT through a broker (SERVICE.md): Debian's mosquitto, which
-# tests/service starts by itself on a free loopback port (it is not started as a service).
-if ! command -v mosquitto > /dev/null && [ ! -x /usr/sbin/mosquitto ]; then
+# tests/service starts by itself on a free loopback port (it is not started as a service),
+# and its clients (mosquitto_pub: the README's demo pulls the grid down with it).
+if { ! command -v mosquitto > /dev/null && [ ! -x /usr/sbin/mosquitto ]; } \
+    || ! command -v mosquitto_pub > /dev/null; then
   if [ "$(id -u)" -eq 0 ] && command -v apt-get > /dev/null; then
-    apt-get install -y -q mosquitto || { apt-get update -q && apt-get install -y -q mosquitto; }
+    apt-get install -y -q mosquitto mosquitto-clients \
+      || { apt-get update -q && apt-get install -y -q mosquitto mosquitto-clients; }
   else
-    echo "no MQTT broker: install mosquitto (Debian: apt-get install mosquitto) for the live service and its tests" >&2
+    echo "no MQTT broker or clients: install mosquitto and mosquitto-clients (Debian: apt-get install mosquitto mosquitto-clients) for the live service, its demo and its tests" >&2
   fi
 fi
 # The status page's test loads the page in a headless browser (tests/service/test_status.py):

@@ -19,7 +19,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Literal, Self
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from resilient_hems.config_fields import Section, fields_toml, related_error, toml_value
 from resilient_hems.config_fields import num_field as num
@@ -223,8 +223,15 @@ def _paper_loads() -> list[LoadConfig]:
 
 
 class LoadsConfig(Section):
-    """Secondary loads (lights, fans): served together by one switch, as in the paper."""
+    """Secondary loads (lights, fans) on one switch, as in the paper, and an always-on load.
 
+    ``always_on_w``: the controller's own host and the network gear (router, modem), an AC
+    load the plant serves whenever the AC bus is up and that no command switches off; the
+    MPC's, the baseline's and the safe default's energy balances reserve it, so the service
+    never sheds itself. 0 (the default, the paper's house): none, and every run as before."""
+
+    always_on_w: float = num(
+        0.0, 0, 5000, "always-on AC load (controller host, router), never shed [W]")
     secondary: list[LoadConfig] = Field(default_factory=_paper_loads, max_length=100)
 
 
@@ -233,6 +240,67 @@ class Shortfall(StrEnum):
 
     BROWNOUT = "brownout"  # the inverter drops the whole AC bus for the step
     SHED_SECONDARY = "shed_secondary"  # secondary circuit shed first, then the fridge
+
+
+class GridConfig(Section):
+    """The utility grid: up until an outage, and a storm watch before it.
+
+    ``outage_start = ""`` (the default, the paper's setting): the grid is down from the
+    run's first step, and every run is what it was before this section existed. Otherwise
+    the grid is up in every step that starts before ``outage_start`` (the timeline's
+    resolution is the step: the step it falls in keeps the grid whole) and down from then
+    to the run's end (no restoration). While it is up it supplies up to ``import_limit_w``
+    at the battery's DC bus, like the PV (so the loads still pass the inverter's loss), to
+    the loads first and the battery's charger after (``sim.plant``). ``warning_h`` hours
+    before the outage the controller learns its time (a storm watch) and plans for it
+    (``control.supervisor``); 0: it learns only when the grid goes."""
+
+    outage_start: str = Field(
+        "", strict=True, max_length=64,
+        description="when the grid goes down for the rest of the run, ISO 8601 with its UTC "
+        "offset (2017-09-11T00:00:00-05:00); empty = down from the run's start",
+    )
+    # A 40-A 240-V circuit (9.6 kW) rounded up: above the paper's house's loads and its
+    # battery's fast charge together, so by default the limit never binds; 0 would be an
+    # outage, which outage_start says.
+    import_limit_w: float = num(
+        10000.0, 0, 1e5, "what the grid can supply while it is up [W]", lo_open=True)
+    warning_h: float = num(
+        0.0, 0, 720, "the controller learns of the outage this long before outage_start (a "
+        "storm watch); 0 = no warning [h]")
+
+    @field_validator("outage_start", mode="before")
+    @classmethod
+    def _as_text(cls, value: Any) -> Any:
+        # a TOML offset date-time arrives as a datetime: the same instant as its text
+        return value.isoformat() if isinstance(value, datetime) else value
+
+    @field_validator("outage_start")
+    @classmethod
+    def _is_time(cls, value: str) -> str:
+        if not value:
+            return value
+        try:
+            when = datetime.fromisoformat(value)
+        except ValueError:
+            raise ValueError("not an ISO 8601 time (e.g. 2017-09-11T00:00:00-05:00), nor "
+                             "empty") from None
+        if when.utcoffset() is None:
+            raise ValueError("needs a UTC offset (e.g. -05:00)")
+        return value
+
+    @model_validator(mode="after")
+    def _warning_has_an_outage(self) -> Self:
+        if self.warning_h > 0 and not self.outage_start:
+            raise related_error("warning_h", self.warning_h,
+                                "needs an outage_start to warn of (the grid is down from the "
+                                "start)")
+        return self
+
+    @property
+    def outage_at(self) -> datetime | None:
+        """When the grid goes down; None: down from the run's start."""
+        return datetime.fromisoformat(self.outage_start) if self.outage_start else None
 
 
 class ControllerConfig(Section):
@@ -252,6 +320,13 @@ class ControllerConfig(Section):
         "dp",
         description="dp = exact dynamic programme on a grid; hybrid = DP plan as MIP start, "
         "HiGHS proves the gap; milp = HiGHS alone",
+    )
+    dp_grid_scale: int = num(
+        1, 1, 8,
+        "dp: how many times finer the DP's grid is (every spacing, of the guide pass, the "
+        "tube pass and the refinement, divided by it; the tube's and refinement's widths "
+        "kept in Wh): 1 = the shipped grid; a convergence study's knob (a week on system A "
+        "cost 2.7x the CPU at 2, 8.4x at 4: REPRODUCTION.md, Knife-edge nights) [-]",
     )
     mip_rel_gap: float = num(0.01, 0, 1, "relative MIP gap [-]")
     time_limit_s: float = num(5.0, 0.01, 3600, "solver time limit [s]")
@@ -281,6 +356,41 @@ class ControllerConfig(Section):
         description="the baseline charges from PV while it sheds every load (the paper's "
         "rule as printed); false: no charging in those steps",
     )
+    # A coarse multi-day tail (REPRODUCTION.md, "Longer look-ahead"): horizon_steps stays the
+    # look-ahead in simulation steps (the forecast's length); from tail_from_step on the DP
+    # plans it in stages of tail_stage_steps steps, each with one decision.
+    tail_from_step: int = num(
+        0, 0, 2000,
+        "dp: the first step of the horizon planned in coarse stages of tail_stage_steps "
+        "steps (e.g. 144, with horizon_steps 432 and tail_stage_steps 6: 24 h at the step, "
+        "hourly stages to 72 h); 0 = no tail, every stage one step [steps]",
+    )
+    tail_stage_steps: int = num(
+        1, 1, 144, "dp: simulation steps per stage of the coarse tail [steps]")
+
+    @model_validator(mode="after")
+    def _tail_fits(self) -> Self:
+        if self.tail_from_step == 0:
+            if self.tail_stage_steps != 1:
+                raise related_error("tail_stage_steps", self.tail_stage_steps,
+                                    "needs tail_from_step > 0 (0: no tail)")
+            return self
+        if self.tail_from_step < 6:
+            raise related_error("tail_from_step", self.tail_from_step,
+                                "must be 0 or at least 6 (the MPC follows its previous plan "
+                                "for up to 6 steps, which must be steps, not tail stages)")
+        if self.tail_from_step >= self.horizon_steps:
+            raise related_error("tail_from_step", self.tail_from_step,
+                                f"must be below horizon_steps ({self.horizon_steps})")
+        rest = self.horizon_steps - self.tail_from_step
+        if rest % self.tail_stage_steps:
+            raise related_error("tail_stage_steps", self.tail_stage_steps,
+                                f"must divide horizon_steps - tail_from_step ({rest})")
+        if self.solver != "dp":
+            raise related_error("tail_from_step", self.tail_from_step,
+                                f"needs solver = \"dp\" (the coarse tail runs on the DP's "
+                                f"compiled kernels), not {self.solver!r}")
+        return self
 
 
 class SimulationConfig(Section):
@@ -370,6 +480,9 @@ class FaultConfig(Section):
     forecast_pv_scale: float = num(
         1.0, 0, 10, "PV forecast = scale x truth (1 = perfect) [-]"
     )
+    forecaster_failure_rate: float = num(
+        0.0, 0, 1, "probability that the forecaster raises in a step, which then takes the "
+        "supervisor's safe default [-]")
     flow_meter_error_pct: float = num(
         0.0, 0, 50, "the battery's flow meters read charge this much high and discharge this "
         "much low (a coulomb counter's drift, optimistic both ways) [%]")
@@ -387,7 +500,8 @@ class FaultConfig(Section):
             getattr(self, f) > 0
             for f in ("solver_failure_rate", "sensor_dropout_rate", "sensor_stale_rate",
                       "sensor_noise_c", "sensor_noise_wh", "forecast_gap_rate",
-                      "forecast_short_rate", "flow_meter_error_pct")
+                      "forecast_short_rate", "flow_meter_error_pct",
+                      "forecaster_failure_rate")
         ) or self.forecast_pv_scale != 1.0
 
 
@@ -497,6 +611,7 @@ class ScenarioConfig(Section):
     loads: LoadsConfig = Field(default_factory=LoadsConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    grid: GridConfig = Field(default_factory=GridConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
     forecast: ForecastConfig = Field(default_factory=ForecastConfig)
@@ -632,6 +747,10 @@ def to_toml(config: ScenarioConfig) -> str:
     for section_name in ScenarioConfig.model_fields:
         section = getattr(config, section_name)
         if section_name == "loads":
+            out.append(f"[loads]  # {type(section).__doc__.splitlines()[0]}")
+            out.extend(line for line in fields_toml(section)
+                       if not line.startswith("secondary = "))
+            out.append("")
             for load in section.secondary:
                 out.append("[[loads.secondary]]")
                 out.extend(fields_toml(load))

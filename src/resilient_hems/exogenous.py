@@ -16,6 +16,11 @@ windows are slices of one year, give it the parts already computed for the whole
 time and weather, so that a slice is what the window would compute (the warm-up of the
 house, which depends on the window's first day, and the clear-sky bound, a rolling maximum,
 are the window's own).
+
+The grid's timeline (``[grid]``, :class:`GridTimeline`) is part of the scenario's exogenous
+truth too: when the grid is up, what it can supply, and from when the house is warned of
+its outage; the plant reads the first two, the storm-watch forecaster
+(``forecast.grid``) the last.
 """
 
 from __future__ import annotations
@@ -34,6 +39,56 @@ from resilient_hems.weather import infer_step_s, read_weather, resample_weather,
 
 
 @dataclass(frozen=True)
+class GridTimeline:
+    """When the grid is up and what the house knows of its outage (``config.GridConfig``).
+
+    The grid is up in a step that starts before ``outage_at`` and down from it on (None:
+    down from the start, the paper's case); while up it can supply ``import_limit_wh`` a
+    step. ``watch_from``: from when the controller knows ``outage_at`` (a storm watch;
+    None: it is never told, and learns of the outage when the grid goes)."""
+
+    outage_at: pd.Timestamp | None = None
+    import_limit_wh: float = 0.0
+    watch_from: pd.Timestamp | None = None
+
+    @classmethod
+    def of(cls, cfg: ScenarioConfig) -> GridTimeline:
+        """The timeline of a scenario's ``[grid]``."""
+        g = cfg.grid
+        at = g.outage_at
+        if at is None:
+            return cls()
+        outage = pd.Timestamp(at)
+        warned = outage - pd.Timedelta(hours=g.warning_h) if g.warning_h > 0 else None
+        return cls(outage, import_limit_wh(cfg), warned)
+
+    def up(self, times: pd.DatetimeIndex) -> np.ndarray:
+        """Per step starting at ``times``: whether the grid is up (bool)."""
+        if self.outage_at is None:
+            return np.zeros(len(times), dtype=bool)
+        return np.asarray(times < self.outage_at)
+
+    def supply_wh(self, times: pd.DatetimeIndex) -> np.ndarray:
+        """Per step starting at ``times``: what the grid can supply [Wh] (0 where down)."""
+        return np.where(self.up(times), self.import_limit_wh, 0.0)
+
+    def expected_wh(self, now: pd.Timestamp, times: pd.DatetimeIndex) -> np.ndarray:
+        """What a house whose grid is up at ``now`` expects it to supply in the steps
+        starting at ``times`` [Wh]: the limit in every step until it is warned
+        (``watch_from``), then 0 in the outage's steps."""
+        if self.watch_from is None or now < self.watch_from:
+            return np.full(len(times), self.import_limit_wh)
+        return self.supply_wh(times)
+
+
+def import_limit_wh(cfg: ScenarioConfig) -> float:
+    """What the scenario's grid can supply a step while it is up (``[grid]
+    import_limit_w``) [Wh]: also what a live house switched to the grid gets, and what the
+    service expects of a grid reported up (``service``)."""
+    return cfg.grid.import_limit_w * cfg.simulation.step_s / 3600.0
+
+
+@dataclass(frozen=True)
 class Exogenous:
     """Per-step inputs over ``n_steps + horizon`` steps; energies per step [Wh]."""
 
@@ -49,6 +104,7 @@ class Exogenous:
     house_state_c: np.ndarray  # (n, 4): its state at the start of each step [degC]
     house_geometry: HouseGeometry  # the sun's geometry of the house per step
     dni_clearsky_w_m2: np.ndarray  # pvlib's Ineichen clear-sky DNI per step [W/m2]
+    grid: GridTimeline = GridTimeline()  # the default: down from the start
 
 
 def build_exogenous(cfg: ScenarioConfig, weather: pd.DataFrame | None = None) -> Exogenous:
@@ -120,6 +176,7 @@ def exogenous_of(cfg: ScenarioConfig, period: pd.DataFrame,
         house_state_c=states[:-1],
         house_geometry=geometry,
         dni_clearsky_w_m2=dni_clear,
+        grid=GridTimeline.of(cfg),
     )
 
 

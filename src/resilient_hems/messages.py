@@ -57,6 +57,9 @@ class DecisionSource(StrEnum):
     FALLBACK = "fallback"  # the baseline rule inside the MPC, after the plans failed
     BASELINE = "baseline"  # the baseline controller itself
     SAFE_DEFAULT = "safe_default"  # the supervisor's hardware-safe default
+    # the grid up and no outage expected within the horizon: the supervisor's normal mode
+    # (the loads passed through, the battery kept full), no controller asked
+    NORMAL = "normal"
 
 
 DEGRADED_SOURCES = (DecisionSource.PREVIOUS_PLAN, DecisionSource.FALLBACK,
@@ -152,13 +155,18 @@ class StateEstimate:
 @dataclass(frozen=True)
 class Forecast:
     """Exogenous inputs from the current step on (index 0 = the step starting at ``time``);
-    per-step energies [Wh], temperatures [degC]."""
+    per-step energies [Wh], temperatures [degC].
+
+    ``grid_wh``: the energy the house expects the grid can supply in each step [Wh], 0
+    where it expects an outage (a storm watch: the outage's steps within the horizon);
+    None: no grid expected at all (the grid is down, or nothing is known of it)."""
 
     pv_wh: np.ndarray
     t_house_c: np.ndarray
     secondary_wh: np.ndarray
     pv_clearsky_wh: np.ndarray | None = None  # physical upper bound of pv_wh, if known
     time: pd.Timestamp | None = None  # when the forecast was made (its first step's start)
+    grid_wh: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.pv_wh)

@@ -21,6 +21,9 @@ Definitions (all documented in REPRODUCTION.md):
   or needed it and got none), with the time each first failed. The temperatures are the
   plant's true ones (``t_fr_c``, ``t_fr_next_c``), never the controller's readings or the
   supervisor's estimates: ``food_temperature_source`` says so in every summary.
+* the grid and the always-on load: the energy imported from the grid, the steps the
+  supervisor's normal mode decided (the grid up, no outage expected), and the always-on
+  load's energy served and the steps it was not (the AC bus down).
 """
 
 from __future__ import annotations
@@ -54,13 +57,23 @@ def fridge_needs(ts: pd.DataFrame, t_high_c: float) -> tuple[np.ndarray, np.ndar
     return needed, needed & (ts[Col.PLANT_FRIDGE_ON.value].to_numpy() != 1)
 
 
+def always_on_not_served_steps(ts: pd.DataFrame, step_s: float, always_on_w: float) -> int:
+    """Steps in which the always-on load of ``always_on_w`` [W] was not served (0 without
+    one)."""
+    if always_on_w <= 0:
+        return 0
+    want_wh = always_on_w * step_s / 3600.0
+    return int((ts[Col.ALWAYS_ON_SERVED_WH.value].to_numpy() < want_wh * (1 - 1e-9)).sum())
+
+
 def run_metrics(
     ts: pd.DataFrame, step_s: float, t_low_c: float, t_high_c: float, days: float | None = None,
-    food: FoodSafetyRules = DEFAULT_RULES,
+    food: FoodSafetyRules = DEFAULT_RULES, always_on_w: float = 0.0,
 ) -> dict[str, Any]:
     """All metrics of one run, with the food-safety verdicts of ``food``
-    (``food_safety``). ``days`` defaults to the simulated length. The one place a run's
-    step records are checked against the schema (``check_schema``)."""
+    (``food_safety``). ``days`` defaults to the simulated length; ``always_on_w``: the
+    always-on load the run had [W] (``[loads]``). The one place a run's step records are
+    checked against the schema (``check_schema``)."""
     check_schema(ts)
 
     def col(c: Col) -> np.ndarray:
@@ -77,7 +90,8 @@ def run_metrics(
     s_on = col(Col.PLANT_SECONDARY_ON) == 1
     n_wanted = int(wanted.sum())
     sources = ts[Col.SOURCE.value].astype(str).to_numpy()
-    solved = ~np.isin(sources, [DecisionSource.BASELINE, DecisionSource.SAFE_DEFAULT])
+    solved = ~np.isin(sources, [DecisionSource.BASELINE, DecisionSource.SAFE_DEFAULT,
+                                DecisionSource.NORMAL])
     solve_times = col(Col.SOLVE_TIME_S)[solved].astype(float)
     gaps = col(Col.SOLVE_GAP)[solved & (sources == DecisionSource.MPC)].astype(float)
     fridge_nh = float(not_served.sum() * step_h / days)
@@ -125,6 +139,10 @@ def run_metrics(
         "solve_gap_max": float(gaps.max()) if gaps.size else 0.0,
         **food_metrics(ts, step_s, t_high_c, food),
         "food_temperature_source": "plant",
+        "grid_import_wh": float(col(Col.GRID_IMPORT_WH).sum()),
+        "normal_mode_steps": int((sources == DecisionSource.NORMAL).sum()),
+        "always_on_served_wh": float(col(Col.ALWAYS_ON_SERVED_WH).sum()),
+        "always_on_not_served_steps": always_on_not_served_steps(ts, step_s, always_on_w),
     }
 
 

@@ -19,14 +19,17 @@ from resilient_hems.messages import Command, GridStatus, Observation, Served
 from resilient_hems.service.codec import (
     T_FR_RANGE_C,
     T_HOUSE_RANGE_C,
+    GridSwitch,
     HouseClock,
     StormWatch,
     Topics,
     clock_payload,
     command_payload,
+    grid_set_payload,
     observation_payload,
     parse_clock,
     parse_command,
+    parse_grid_set,
     parse_observation,
     parse_storm_watch,
     status_payload,
@@ -124,6 +127,21 @@ def test_no_warning_is_an_empty_object_a_null_or_a_deleted_retained_message():
         assert parse_storm_watch(payload) == (StormWatch(None), [])
 
 
+def test_the_grid_switch_is_read_back_and_none_is_the_scenarios_timeline():
+    for switch in (GridSwitch(GridStatus.UP), GridSwitch(GridStatus.DOWN), GridSwitch(None)):
+        assert parse_grid_set(grid_set_payload(switch)) == (switch, [])
+    for payload in (b"{}", b'{"grid": null}', b"", b'{"time": 1}'):
+        assert parse_grid_set(payload) == (GridSwitch(None), [])
+
+
+@pytest.mark.parametrize(("payload", "reason"), [
+    (b"down", "not JSON"), (b"[]", "not a JSON object"), (b'{"grid": "UP"}', "grid: not"),
+    (b'{"grid": true}', "grid: not"), (b"\xff", "not JSON")])
+def test_a_malformed_grid_switch_is_rejected_not_read_as_none(payload, reason):
+    switch, reasons = parse_grid_set(payload)
+    assert switch is None and len(reasons) == 1 and reasons[0].startswith(reason)
+
+
 def test_the_status_names_the_mode_and_the_last_step():
     assert json.loads(status_payload("mpc", T0)) == {
         "mode": "mpc", "last_step": "2017-09-11T00:00:00-04:00"}
@@ -192,7 +210,7 @@ def test_an_observation_off_the_wire_never_raises_and_is_missing_or_in_range(pay
 
 @settings(deadline=None, max_examples=200)
 @given(payloads)
-def test_a_command_clock_or_storm_watch_off_the_wire_never_raises(payload):
+def test_a_command_clock_storm_watch_or_grid_switch_off_the_wire_never_raises(payload):
     parsed, reasons = parse_command(payload, NY)
     if parsed is None:
         assert reasons
@@ -206,6 +224,8 @@ def test_a_command_clock_or_storm_watch_off_the_wire_never_raises(payload):
         assert clock.step_s > 0 and clock.speed > 0
     watch, reasons = parse_storm_watch(payload, NY)
     assert (watch is None) == bool(reasons)
+    switch, reasons = parse_grid_set(payload)
+    assert (switch is None) == bool(reasons)
 
 
 # ---------------------------------------------------------------- each rejection
@@ -356,11 +376,13 @@ def test_a_storm_watch_with_a_bad_time_is_rejected_not_read_as_no_warning():
 def test_the_topics_of_a_house_are_those_of_service_md():
     t = Topics("house-2_b")
     assert (t.house_state, t.house_clock, t.house_availability, t.command,
-            t.service_availability, t.service_status, t.storm_watch) == (
+            t.service_availability, t.service_status, t.house_truth, t.storm_watch,
+            t.house_grid_set) == (
         "hems/house-2_b/house/state", "hems/house-2_b/house/clock",
         "hems/house-2_b/house/availability", "hems/house-2_b/command",
         "hems/house-2_b/service/availability", "hems/house-2_b/service/status",
-        "hems/house-2_b/storm_watch")
+        "hems/house-2_b/house/truth", "hems/house-2_b/storm_watch",
+        "hems/house-2_b/house/grid/set")
     assert t.circuit_set("fridge_circuit") == "hems/house-2_b/service/set/fridge_circuit"
     assert t.discovery("sensor", "mode") == "homeassistant/sensor/house-2_b_mode/config"
     assert Topics().house_state == "hems/house/house/state"

@@ -292,6 +292,19 @@ def test_a_foreign_or_newer_database_is_a_one_line_error(tmp_path):
     assert f"schema version {SCHEMA_VERSION + 1}" in _refusal(newer)
 
 
+def test_an_older_log_is_a_one_line_error_saying_what_to_do(tmp_path):
+    """A log of schema version 1 (before the steps' ``grid_import_wh`` and
+    ``always_on_served_wh``): refused, untouched, with what to do."""
+    with sqlite3.connect(tmp_path / FILENAME) as db:
+        db.execute("CREATE TABLE steps (time TEXT PRIMARY KEY, status TEXT NOT NULL)")
+        db.execute("PRAGMA user_version = 1")
+    before = (tmp_path / FILENAME).read_bytes()
+    text = _refusal(tmp_path)
+    assert f"schema version 1, older than this version of hems's ({SCHEMA_VERSION})" in text
+    assert "move it away (or use another --state) to start a new log" in text
+    assert (tmp_path / FILENAME).read_bytes() == before
+
+
 def test_a_folder_that_cannot_be_made_is_a_one_line_error(tmp_path):
     (tmp_path / "file").write_text("")
     assert "cannot open" in _refusal(tmp_path / "file")

@@ -1,6 +1,7 @@
 """The service's faults end to end, over a real mosquitto (tests/service/conftest.py),
 nothing mocked at the MQTT level: the broker restarted mid-run; malformed payloads and
-unknown topics; stale and missing sensor readings; an exception in the forecaster.
+unknown topics; stale and missing sensor readings; an exception in the forecaster; a solve
+past its deadline.
 
 Where the test must control what the house says, the test is the house (:class:`Driver`,
 a peer on the broker like any other): it publishes each step's observation and clock, and
@@ -25,8 +26,10 @@ import pytest
 import resilient_hems
 import resilient_hems.service.serve as serve_mod
 from resilient_hems.config import load_config
+from resilient_hems.control.factory import make_controller
+from resilient_hems.control.mpc.dp import WarmDP
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, Plan
 from resilient_hems.exogenous import build_exogenous
-from resilient_hems.forecast.faulty import RaisingForecaster
 from resilient_hems.messages import Observation
 from resilient_hems.service.codec import (
     ONLINE,
@@ -36,9 +39,10 @@ from resilient_hems.service.codec import (
     observation_payload,
     parse_command,
 )
-from resilient_hems.service.house import run_house, truth_topic
+from resilient_hems.service.house import run_house
 from resilient_hems.service.log import FILENAME, MISSED_ERROR, ServiceLog
 from resilient_hems.service.mqtt import MqttLink
+from resilient_hems.sim.faults import FORECASTER_FAILURE_MESSAGE, forecaster_failures
 from resilient_hems.sim.plant import SimulatedPlant
 from resilient_hems.sim.record import Col
 from resilient_hems.studies.scenario import resolve_scenario
@@ -48,9 +52,10 @@ WAIT_S = 30.0  # generous: a loaded machine
 ENV = {**os.environ, "PYTHONPATH": str(Path(resilient_hems.__file__).parents[1])}
 
 
-def _config(folder: Path, days: float = 1.0) -> Path:
+def _config(folder: Path, days: float = 1.0, extra: str = "") -> Path:
+    """A scenario of ``days`` days, and the TOML ``extra`` (other sections)."""
     path = folder / f"days{days:g}.toml"
-    path.write_text(f"[simulation]\ndays = {days}\n")
+    path.write_text(f"[simulation]\ndays = {days}\n{extra}")
     return path
 
 
@@ -97,6 +102,7 @@ class Driver:
         self.topics, self.tz, self.speed = Topics(house_id), tz, speed
         self._heard = threading.Condition()
         self.commands: list[pd.Timestamp] = []
+        self.latency_s: dict[pd.Timestamp, float] = {}  # the step's clock to its command
         self.link = MqttLink(url, client_id=f"test-driver-{house_id}",
                              availability_topic=self.topics.house_availability,
                              subscriptions=(self.topics.command,), on_message=self._hear,
@@ -118,14 +124,16 @@ class Driver:
         the clock; then until the command for ``t``."""
         if state is not None:
             self.publish(self.topics.house_state, state)
+        sent = time.monotonic()
         self.publish(self.topics.house_clock, clock_payload(HouseClock(t, STEP_S, self.speed)),
                      retain=True)
-        deadline = time.monotonic() + WAIT_S
+        deadline = sent + WAIT_S
         with self._heard:
             while t not in self.commands:
                 left = deadline - time.monotonic()
                 assert left > 0, f"no command for {t}"
                 self._heard.wait(left)
+        self.latency_s[t] = time.monotonic() - sent
 
     def close(self) -> None:
         self.link.close()
@@ -238,7 +246,7 @@ def test_malformed_payloads_and_unknown_topics_are_logged_and_the_steps_go_on(
                 driver.publish(topics.house_clock, b'{"time": "nope"}')
                 driver.publish(topics.house_clock, json.dumps(
                     {"time": t.isoformat(), "step_s": 60, "speed": 2000}))
-                driver.publish(truth_topic(topics), b"not a truth")
+                driver.publish(topics.house_truth, b"not a truth")
                 for other in (f"{topics.prefix}/house/unknown", f"{topics.prefix}/whatever",
                               "somewhere/else", topics.service_status):
                     driver.publish(other, b"\x00garbage")
@@ -267,7 +275,7 @@ def test_malformed_payloads_and_unknown_topics_are_logged_and_the_steps_go_on(
     assert any("t_fr_c" in r for r in state_rejects), rejected
     assert any("not newer" in r and times[4].isoformat() in r for r in state_rejects), rejected
     assert sum(r.startswith(topics.house_clock + ":") for r in rejected) == 2, rejected
-    assert any(r.startswith(truth_topic(topics) + ":") for r in rejected), rejected
+    assert any(r.startswith(topics.house_truth + ":") for r in rejected), rejected
     assert not any("unknown" in r or "whatever" in r or "somewhere" in r for r in rejected)
 
 
@@ -309,19 +317,75 @@ def test_stale_and_missing_readings_run_the_step_on_missing_readings(tmp_path,
 # --------------------------------------------------------------- the forecaster raising
 
 
-def test_a_forecaster_that_raises_gives_its_steps_the_safe_default(tmp_path, nodelay_broker,
-                                                                   monkeypatch):
-    """The service in this process with its forecaster raising at steps 0, 2, 3 and 6 (the
-    scenario's ``[faults]`` has no forecaster-failure option: ``RaisingForecaster`` wraps
-    the scenario's own): those steps' ``step_error`` says ``forecast:``, their source is
-    the safe default, every other step is the MPC's, and the service runs to its end."""
-    config, state, steps, hid = _config(tmp_path), tmp_path / "state", 9, "f"
+def test_a_forecaster_that_raises_gives_its_steps_the_safe_default(tmp_path, nodelay_broker):
+    """``hems serve`` on a scenario whose forecaster fails (``[faults]
+    forecaster_failure_rate``, seeded): exactly the seeded steps' ``step_error`` says why,
+    each took the safe default, every other step is the MPC's, each failure is logged, and
+    the service runs to its end."""
+    config = _config(tmp_path, extra="[faults]\nforecaster_failure_rate = 0.3\nseed = 2\n")
+    state, steps, hid = tmp_path / "state", 10, "f"
+    cfg = load_config(config)
+    times = build_exogenous(cfg).times
+    failing = [k for k in range(steps) if times[k] in forecaster_failures(cfg.faults, times)]
+    assert 0 < len(failing) < steps - 1, f"the seed fails some steps, not all: {failing}"
+    service = _serve(tmp_path, nodelay_broker.url, config, state, hid, steps)
+    _wait_online(nodelay_broker.url, hid)
+    driver = Driver(nodelay_broker.url, hid, times.tz)
+    try:
+        for k in range(steps):
+            driver.step(times[k], _obs(times[k]))
+        text = _finish(service, tmp_path)
+    finally:
+        driver.close()
+    assert f"the log holds {steps} steps (0 missed)" in text
+    frame = ServiceLog(state).frame()
+    errors = frame[Col.STEP_ERROR.value].tolist()
+    sources = frame[Col.SOURCE.value].tolist()
+    for k in range(steps):
+        if k in failing:
+            assert errors[k] == f"forecast: RuntimeError: {FORECASTER_FAILURE_MESSAGE}", errors
+            assert sources[k] == "safe_default", sources
+            assert f"step {times[k]}: forecast: RuntimeError" in text, text[-3000:]
+        else:
+            assert errors[k] == "" and sources[k] == "mpc", (errors, sources)
+
+
+# ------------------------------------------------------------------- a solve past its deadline
+
+DEADLINE_S = 1.0  # [controller] solve_deadline_s: the DP's tens of ms never come near it
+STALL_S = 3.0
+STALLED = 3  # the step whose solve stalls
+PACE_S = 0.4  # each step's least wall length, so that the stalled solve ends mid-run
+
+
+class StallOnce:
+    """The DP's solve, whose ``call``-th call (of one controller) first stalls
+    ``stall_s``: a solver that overruns its deadline once."""
+
+    def __init__(self, model: ControllerModel, call: int, stall_s: float) -> None:
+        self.dp, self.call, self.stall_s, self.calls = WarmDP(model), call, stall_s, 0
+
+    def __call__(self, inputs: HorizonInputs) -> Plan:
+        self.calls += 1
+        if self.calls == self.call:
+            time.sleep(self.stall_s)
+        return self.dp(inputs)
+
+
+def test_a_solve_past_its_deadline_falls_back_and_the_next_steps_run_on_time(
+        tmp_path, nodelay_broker, monkeypatch):
+    """The service in this process, its controller's 4th solve stalling 3 s against
+    ``[controller] solve_deadline_s = 1``: that step's command is sent at the deadline
+    (the previous plan's, its row saying ``time_limit`` after the deadline's wall time),
+    the steps while the abandoned solve still runs are answered at once without a second
+    solve, the MPC plans again after it, and no step is missed or late."""
+    config = _config(tmp_path, extra=f"[controller]\nsolve_deadline_s = {DEADLINE_S}\n")
+    state, steps, hid = tmp_path / "state", 14, "d"
     scenario = resolve_scenario(load_config(config), "mpc")
     times = build_exogenous(scenario.config).times
-    failing = {0, 2, 3, 6}
-    plain = serve_mod.forecaster_of
-    monkeypatch.setattr(serve_mod, "forecaster_of", lambda cfg, exo: RaisingForecaster(
-        plain(cfg, exo), frozenset(times[k] for k in failing)))
+    # each controller gets a solve of its own (the warm-up's makes one call: no stall)
+    monkeypatch.setattr(serve_mod, "make_controller", lambda run: make_controller(
+        run, solve=lambda model: StallOnce(model, STALLED + 1, STALL_S)))
     stop = threading.Event()
     result: list[object] = []
 
@@ -340,7 +404,9 @@ def test_a_forecaster_that_raises_gives_its_steps_the_safe_default(tmp_path, nod
         driver = Driver(nodelay_broker.url, hid, times.tz)
         for k in range(steps):
             assert thread.is_alive(), result
+            started = time.monotonic()
             driver.step(times[k], _obs(times[k]))
+            time.sleep(max(0.0, started + PACE_S - time.monotonic()))
         thread.join(WAIT_S)
     finally:
         stop.set()
@@ -349,12 +415,24 @@ def test_a_forecaster_that_raises_gives_its_steps_the_safe_default(tmp_path, nod
             driver.close()
     assert len(result) == 1 and isinstance(result[0], serve_mod.ServeResult), result
     assert (result[0].steps, result[0].missed) == (steps, 0)
-    frame = ServiceLog(state).frame()
-    errors = frame[Col.STEP_ERROR.value].tolist()
+    log = ServiceLog(state)
+    frame = log.frame()
+    assert list(frame.index) == list(times[:steps]), "every step ran, none missed"
+    status = frame[Col.SOLVE_STATUS.value].tolist()
     sources = frame[Col.SOURCE.value].tolist()
-    for k in range(steps):
-        if k in failing:
-            assert errors[k].startswith("forecast: RuntimeError"), errors
-            assert sources[k] == "safe_default", sources
-        else:
-            assert errors[k] == "" and sources[k] == "mpc", (errors, sources)
+    took = frame[Col.SOLVE_TIME_S.value].tolist()
+    assert status[:STALLED] == ["optimal"] * STALLED and set(sources[:STALLED]) == {"mpc"}
+    # the stalled step: the previous plan, sent at the deadline, and why in its row
+    assert sources[STALLED] == "previous_plan" and status[STALLED] == "time_limit"
+    assert DEADLINE_S <= took[STALLED] < DEADLINE_S + 1.0, took
+    late = driver.latency_s[times[STALLED]]
+    assert DEADLINE_S <= late < STALL_S, f"the command waited {late:.2f} s"
+    # while the abandoned solve runs: at once, on the plans left; then the MPC again
+    after = next(k for k in range(STALLED + 1, steps) if status[k] != "time_limit")
+    assert after > STALLED + 1, status
+    for k in range(STALLED + 1, after):
+        assert sources[k] in ("previous_plan", "fallback") and took[k] == 0.0, (sources, took)
+        assert driver.latency_s[times[k]] < DEADLINE_S, driver.latency_s
+    assert set(sources[after:]) == {"mpc"}, sources
+    assert (frame[Col.STEP_ERROR.value] == "").all(), "no step took the safe default"
+    assert not set(log.events()["kind"]) & {"fallback", "rejected"}, log.events()

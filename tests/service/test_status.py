@@ -31,7 +31,7 @@ from resilient_hems.config import ScenarioConfig, to_toml
 from resilient_hems.control.factory import make_controller
 from resilient_hems.exogenous import build_exogenous
 from resilient_hems.metrics import run_metrics
-from resilient_hems.service.log import FILENAME, MISSED_ERROR, ServiceLog
+from resilient_hems.service.log import FILENAME, MISSED_ERROR, SavedPlan, ServiceLog
 from resilient_hems.service.status import (
     LogView,
     StatusServer,
@@ -317,6 +317,25 @@ def test_a_warm_spell_fails_at_the_metrics_time_and_a_running_step_waits(frame, 
     assert food["pending"] == running.isoformat() and food["through"] == running.isoformat()
     assert food["steps"] == len(frame) and food["usda"]["verdict"] == "safe"
     assert missed[Col.STEP_ERROR.value].iloc[-1] == MISSED_ERROR
+
+
+def test_a_storm_watch_is_the_plans_mode_with_the_grid_up(frame):
+    """The plan's ``storm watch`` (the grid up, an outage within the horizon) is shown as
+    such, the grid up; a tag class without the space."""
+    plan = SavedPlan(frame.index[-1], {**_plan(frame.index[-1], frame), "mode": "storm watch"})
+    data = status_of(LogView(frame, _view(frame).events, plan, None, None))
+    assert data["mode"] == {"value": "storm watch", "from": "plan"}
+    assert data["grid"] == {"value": "up", "from": "plan mode"}
+    assert 'id="mode" class="tag mode-storm-watch">storm watch<' in render_html(data)
+
+
+def test_steps_in_normal_mode_are_no_fallbacks(frame):
+    """A step of the supervisor's normal mode (the grid up) is what the house should do
+    then: not listed among the fallbacks."""
+    normal = frame.copy()
+    normal[Col.SOURCE.value] = "normal"
+    data = status_of(_view(normal))
+    assert data["fallback_steps"] == 0 and data["fallbacks"] == []
 
 
 def test_mode_from_the_grid_without_a_plan_and_the_estimate_labelled(frame):

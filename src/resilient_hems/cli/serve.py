@@ -40,6 +40,7 @@ HouseIdOpt = Annotated[str, typer.Option(
 @contextmanager
 def service_errors() -> Iterator[None]:
     """``user_errors``, and the service's own: what a user can fix is one line, exit 2."""
+    from resilient_hems.service.house_state import HouseStateError
     from resilient_hems.service.log import ServiceLogError
     from resilient_hems.service.mqtt import MqttError
     from resilient_hems.service.serve import ServiceError
@@ -47,7 +48,8 @@ def service_errors() -> Iterator[None]:
     with user_errors():
         try:
             yield
-        except (ServiceError, ServiceLogError, MqttError, TimeoutError) as err:
+        except (ServiceError, ServiceLogError, HouseStateError, MqttError,
+                TimeoutError) as err:
             raise UserError(" ".join(str(err).split())) from None
 
 
@@ -104,8 +106,13 @@ def house(
     command_wait_s: Annotated[float | None, typer.Option(
         min=0.0, help="longest wait for a step's command [wall s] (default: half a step)")
     ] = None,
+    state: Annotated[Path | None, typer.Option(
+        help="keep the house's state here after each step, and go on from it when started "
+             "again (default: none kept; a restarted house starts from the scenario's "
+             "start)")] = None,
 ) -> None:
-    """Run the scenario's simulated house over MQTT: its sensors out, commands in."""
+    """Run the scenario's simulated house over MQTT: its sensors out, commands and its grid
+    switch (hems/<id>/house/grid/set) in."""
     from resilient_hems.service.house import run_house
     from resilient_hems.studies.scenario import with_options
 
@@ -117,9 +124,11 @@ def house(
         cfg = with_options(load_config(config), options)
         with stop_on_signals() as stop:
             run = run_house(cfg, broker, speed=speed, house_id=house_id,
-                            command_wait_s=command_wait_s, stop=stop)
-        out_console.print(f"house: ran {run.steps} steps, {run.own_rule_steps} of them under "
-                          "its own rule" + (" (stopped)" if stop.is_set() else ""))
+                            command_wait_s=command_wait_s, stop=stop, state_dir=state)
+        resumed = "" if run.resumed_after is None else (
+            f"resumed after the step at {run.resumed_after.isoformat()}; ")
+        out_console.print(f"house: {resumed}ran {run.steps} steps, {run.own_rule_steps} of "
+                          "them under its own rule" + (" (stopped)" if stop.is_set() else ""))
 
 
 @app.command("serve")
@@ -130,7 +139,11 @@ def serve(
         help="the house's speed (> 0), checked against its clock (default: the house's)")
     ] = None,
     http: Annotated[int | None, typer.Option(
-        min=0, max=65535, help="serve the status page on this port (127.0.0.1)")] = None,
+        min=0, max=65535, help="serve the status page on this port (0: a free one)")] = None,
+    http_host: Annotated[str, typer.Option(
+        help="the address the status page listens on: this machine only by default; "
+             "0.0.0.0 (or ::) is every interface, so anyone on the network can read the "
+             "page (read-only)")] = "127.0.0.1",
     state: Annotated[Path, typer.Option(help="the service's state folder (its log)")] = Path(
         "state"),
     stop_after_steps: Annotated[int | None, typer.Option(
@@ -140,7 +153,9 @@ def serve(
     controller: Annotated[str, typer.Option(help="a controller variant (hems simulate "
                                                  "--help lists them)")] = "mpc",
 ) -> None:
-    """Run the controller as a live service over MQTT, logging to --state."""
+    """Run the controller as a live service over MQTT (normal mode while the grid is up,
+    the MPC under a storm watch, hems/<id>/storm_watch, and in an outage), logging to
+    --state."""
     from resilient_hems.control.factory import variant
     from resilient_hems.service.serve import serve as run
     from resilient_hems.studies.scenario import resolve_scenario
@@ -158,8 +173,8 @@ def serve(
         scenario = resolve_scenario(loaded, controller)
         with stop_on_signals() as stop:
             result = run(scenario, broker, state, speed=speed, house_id=house_id,
-                         stop_after_steps=stop_after_steps, http_port=http, stop=stop,
-                         notes=note)
+                         stop_after_steps=stop_after_steps, http_port=http,
+                         http_host=http_host, stop=stop, notes=note)
         if result.note:
             note(result.note)
         out_console.print(

@@ -186,3 +186,57 @@ def sensing(
             table.add_row(*map(escape, cells))
         out_console.print(table)
         said_done(result, out, f"{STORE}, {RESULTS}, {TABLE}", t0)
+
+
+@app.command("warning")
+def warning(
+    out: Annotated[Path, typer.Option(help="results folder")] = Path("results/warning"),
+    quick: Annotated[bool, typer.Option(
+        "--quick", help="the outage's first day, 0 and 12 h of warning (a few seconds)")
+    ] = False,
+    controllers: Annotated[str, typer.Option(help="controller variants")] = "baseline,mpc",
+    config: ConfigOpt = None,
+) -> None:
+    """What a storm warning buys: the Irma week's outage with 0, 3, 12 and 24 h of warning.
+
+    The grid goes down at the paper's week's start (2017-09-11 00:00-05:00); each run
+    starts at the warning with the battery at 50 %, the controller told of the outage (a
+    storm watch) or not (normal mode until the grid goes). Metrics over the outage's week.
+    Rows are appended to DIR/warning_rows.jsonl as each run ends; rerun the same command
+    to resume."""
+    from resilient_hems.studies.warning import (
+        RESULTS,
+        ROWS,
+        TABLE,
+        TABLE_COLUMNS,
+        WarningSpec,
+        run_warning,
+        table_cells,
+    )
+
+    with user_errors(out):
+        names = controller_names(controllers)
+        base = load_config(config)
+        note_overrides(base, names)
+        given = sorted(base.grid.model_fields_set & {"outage_start", "warning_h"})
+        if given:
+            note(f"the study sets grid.{', grid.'.join(given)} itself, for each run; the "
+                 "configuration's values of them are not used")
+        try:
+            spec = (WarningSpec.quick(base, names) if quick else
+                    WarningSpec(base, controllers=names))
+        except ValueError as err:
+            raise UserError(f"--controllers: {err}") from None
+        t0 = time.perf_counter()
+        summary = run_warning(spec, out, notes=note)
+        table = Table(title="What a storm warning buys: the outage's week (from 2017-09-11 "
+                            "00:00-05:00), from a battery at 50 % at the warning",
+                      box=box.SIMPLE_HEAD, padding=(0, 1), collapse_padding=True,
+                      pad_edge=False)
+        for col in TABLE_COLUMNS:
+            table.add_column(col, justify="right")
+        for row in summary["rows"]:
+            table.add_row(*map(escape, table_cells(row)))
+        out_console.print(table)
+        note(f"{len(summary['rows'])} runs in {time.perf_counter() - t0:.0f} s; {out / ROWS}, "
+             f"{out / RESULTS}, {out / TABLE}")

@@ -1,6 +1,11 @@
 """The paper's rule-based baseline (section III-C): a dead-band thermostat and a charge
 controller with normal charging only; the loads are energised only when PV plus the
 battery can cover the combined demand of the step.
+
+Beyond the paper: the supply it counts is the step's PV plus the grid the forecast expects
+in it (``Forecast.grid_wh``: under a storm watch, the grid still up), and the always-on load
+(``always_on_wh``, ``[loads] always_on_w``) is part of the combined demand, since the plant
+serves it before anything else.
 """
 
 from __future__ import annotations
@@ -32,12 +37,14 @@ class BaselineController:
     It judges what the battery can deliver with the controller's model of the house (the
     plant's truth is not the controller's to read); the thermostat's band is the model's.
     ``charges_when_shed``: PV charges the battery in a step whose loads are all shed (the
-    paper's rule as printed; REPRODUCTION.md, interpretation 12)."""
+    paper's rule as printed; REPRODUCTION.md, interpretation 12). ``always_on_wh``: the
+    always-on AC load a step [Wh] (module docstring)."""
 
     model: ControllerModel
     name: str = "baseline"
     wants_cooling: int = 0
     charges_when_shed: bool = True
+    always_on_wh: float = 0.0
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
         m = self.model
@@ -48,9 +55,11 @@ class BaselineController:
         """This step's command from the current latch (no state change)."""
         m, b = self.model, self.model.battery
         u_s = int(forecast.secondary_wh[0] > 0)
-        load = (self.wants_cooling * m.fridge.energy_on_wh + u_s * forecast.secondary_wh[0])
+        load = (self.wants_cooling * m.fridge.energy_on_wh + u_s * forecast.secondary_wh[0]
+                + self.always_on_wh)
         load /= m.eta_inverter
-        pv = float(forecast.pv_wh[0])
+        grid = 0.0 if forecast.grid_wh is None else float(forecast.grid_wh[0])
+        pv = float(forecast.pv_wh[0]) + grid  # the supply, PV and grid alike
         available = pv + discharge_wh(
             float("inf"), obs.e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
         )

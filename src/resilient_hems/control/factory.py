@@ -94,7 +94,9 @@ def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Super
     ``run.config.faults`` wrap whichever solve it gets."""
     cfg = run.config
     model = controller_model(cfg)
-    inner = (BaselineController(model, charges_when_shed=cfg.controller.baseline_charges_when_shed)
+    always_on = always_on_wh(cfg)
+    inner = (BaselineController(model, charges_when_shed=cfg.controller.baseline_charges_when_shed,
+                                always_on_wh=always_on)
              if run.variant.kind == "baseline" else _mpc(cfg, model, solve))
     c, steps_per_day = cfg.controller, 86400 // cfg.simulation.step_s
     robust = None if c.robust == "none" else PVErrorDerating(
@@ -106,7 +108,14 @@ def make_controller(run: VariantRun, solve: SolveFactory | None = None) -> Super
         steps_per_day=steps_per_day,
         limits=cfg.supervisor,
         robust=robust,
+        always_on_wh=always_on,
     )
+
+
+def always_on_wh(cfg: ScenarioConfig) -> float:
+    """The always-on load's energy a step (``[loads] always_on_w``) that every controller
+    reserves [Wh]."""
+    return cfg.loads.always_on_w * cfg.simulation.step_s / 3600.0
 
 
 def cold_solve(run: VariantRun) -> Solve:
@@ -120,7 +129,8 @@ def cold_solve(run: VariantRun) -> Solve:
 def _default_solve(cfg: ScenarioConfig, model: ControllerModel, warm: bool = True) -> Solve:
     c = cfg.controller
     if c.solver in ("dp", "dp_numpy"):
-        grid = DPGrid(kernel="numpy") if c.solver == "dp_numpy" else DPGrid()
+        grid = (DPGrid(kernel="numpy") if c.solver == "dp_numpy" else DPGrid()).finer(
+            c.dp_grid_scale)
         return WarmDP(model, grid) if warm else partial(solve_dp, model, grid=grid)
     # HiGHS only when a variant asks for it: the CLI imports this registry for its help
     from resilient_hems.control.mpc.hybrid import solve_hybrid
@@ -138,6 +148,9 @@ def _mpc(cfg: ScenarioConfig, model: ControllerModel, solve: SolveFactory | None
     chosen = _default_solve(cfg, model) if solve is None else solve(model)
     if cfg.faults.solver_failure_rate > 0:
         chosen = failing(chosen, cfg.faults)
-    return MPCController(model=model, solve=chosen, fallback=BaselineController(model),
+    always_on = always_on_wh(cfg)
+    return MPCController(model=model, solve=chosen,
+                         fallback=BaselineController(model, always_on_wh=always_on),
                          fast_factor=cfg.battery.fast_charge_factor,
-                         solve_deadline_s=cfg.controller.solve_deadline_s)
+                         solve_deadline_s=cfg.controller.solve_deadline_s,
+                         always_on_wh=always_on)

@@ -34,6 +34,25 @@ controller command from garbage.
   with, the compressor is on the plain dead band (the baseline's ``thermostat``). Such a
   step does not hold the safe default: the next one goes back to the controller if its
   state is fresh.
+* The grid's mode switch lives here, and only here, after the checks above (so a lost
+  reading gets the safe default whatever the grid does): with the grid up (``obs.grid``)
+  and no outage expected within the horizon (``Forecast.grid_wh`` None or above 0 in every
+  step: no storm watch yet), the house is in *normal mode* (source ``normal``): the fridge
+  on the safe default's thermostat that looks a step ahead (``safe_cooling`` on the
+  estimated fridge: the plain dead band, with a compressor step swinging the paper's fridge
+  2.7 degC, overshot the band's floor to -1.4 degC with the energy to spare), the
+  secondary circuit served whenever it is wanted, normal charging from the supply (PV and
+  grid) so the battery is kept full; no controller is asked. Under a storm watch (the grid
+  up, some step of the horizon without it) and with the grid down the controller decides,
+  as ever: the MPC plans with the grid expected in each step added to its available
+  energy (``control.mpc.controller``), so pre-charging and pre-cooling for the outage are
+  the optimiser's choice over the time left. With the grid down no grid is planned for,
+  whatever the forecast says. The PV checks and the robust option's derating act on the
+  PV alone, never on the grid. A controller that sat out normal mode resumes with the state
+  it had (the MPC solves afresh, the baseline's latch is its own).
+* The always-on load (``always_on_wh``, ``[loads] always_on_w``) is reserved in the safe
+  default's energy check, as in the controllers': the compressor runs only if the supply
+  carries it on top of the always-on load.
 """
 
 from __future__ import annotations
@@ -55,6 +74,7 @@ from resilient_hems.messages import (
     Decision,
     DecisionSource,
     Forecast,
+    GridStatus,
     Observation,
     SolveStatus,
     StateEstimate,
@@ -95,6 +115,25 @@ def repair_series(values: np.ndarray, n: int, period: int) -> tuple[np.ndarray, 
     return x, repaired
 
 
+def normal_mode(obs: Observation, fc: Forecast) -> bool:
+    """Whether the house is in normal mode: the grid up and no outage expected within the
+    forecast's horizon (module docstring)."""
+    return obs.grid is GridStatus.UP and (fc.grid_wh is None or bool(np.all(fc.grid_wh > 0)))
+
+
+def grid_as_seen(obs: Observation | None, fc: Forecast) -> Forecast:
+    """``fc`` without any grid unless the house reports the grid up now (``obs`` None: no
+    report, so none): a grid reported down is not planned for, whatever was forecast."""
+    if fc.grid_wh is None or (obs is not None and obs.grid is GridStatus.UP):
+        return fc
+    return replace(fc, grid_wh=None)
+
+
+def first_grid_wh(fc: Forecast | None) -> float:
+    """The grid energy a forecast expects in its first step [Wh] (0: none)."""
+    return 0.0 if fc is None or fc.grid_wh is None else float(fc.grid_wh[0])
+
+
 def safe_cooling(t_fr_c: float, was_on: int, t_house_c: float, model: ControllerModel) -> int:
     """The safe default's compressor: a dead-band thermostat that looks one step ahead
     through the fridge model. Off when the fridge is at or below the band's lower limit or
@@ -124,6 +163,7 @@ class Supervisor:
     limits: SupervisorConfig = field(default_factory=SupervisorConfig)
     name: str = ""
     robust: PVErrorDerating | None = None  # the MPC's robust option (control/robust.py)
+    always_on_wh: float = 0.0  # the always-on AC load a step, reserved ([loads]) [Wh]
     _estimated_steps: int = 0
     # once in the safe default, stay there until both readings are valid again: an estimate
     # that has run through it (or started from the prior) is the safe default's to act on,
@@ -146,7 +186,7 @@ class Supervisor:
     def decide(self, obs: Observation, forecast: Forecast, estimate: StateEstimate
                ) -> Decision:
         self._step_start = (obs.time, self._last)
-        repaired, n_repaired = self._repair(forecast)
+        repaired, n_repaired = self._repair(grid_as_seen(obs, forecast))
         if self.robust is not None:  # the forecaster's own errors, before the PV check
             self.robust.score(obs.pv_last_wh)
             self.robust.record(repaired.pv_wh)
@@ -172,9 +212,20 @@ class Supervisor:
         else:
             self._estimated_steps, self._holding_safe = 0, False
         planned = replace(obs, t_fr_c=estimate.t_fr_c, e_bat_wh=estimate.e_bat_wh)
-        decision = self.inner.decide(planned, fc)
+        decision = (self._normal(estimate, fc) if normal_mode(obs, fc)
+                    else self.inner.decide(planned, fc))
         self._last = (decision.command, said)
         return replace(decision, forecast_repaired=n_repaired, estimated_state=estimated)
+
+    def _normal(self, estimate: StateEstimate, fc: Forecast) -> Decision:
+        """Normal mode's command (module docstring): the thermostat's latch is the last
+        command sent, whichever mode sent it."""
+        m = self.model
+        was_on = 0 if self._last is None else self._last[0].u_fr
+        on = safe_cooling(estimate.t_fr_c, was_on, float(fc.t_house_c[0]), m)
+        cmd = Command(u_fr=on, u_s=int(fc.secondary_wh[0] > 0), charge=1, rate=1.0,
+                      discharge=1)
+        return Decision(command=cmd, source=DecisionSource.NORMAL)
 
     def fail_safe(self, now: pd.Timestamp, obs: Observation | None,
                   forecast: Forecast | None, estimate: StateEstimate | None
@@ -191,7 +242,7 @@ class Supervisor:
             self.robust.score(NAN if obs is None else obs.pv_last_wh)
             self.robust.record(np.full(self.horizon, NAN))
             self._scored_at = now
-        fc, n_repaired = (self._repair(forecast) if forecast is not None
+        fc, n_repaired = (self._repair(grid_as_seen(obs, forecast)) if forecast is not None
                           else self._held_forecast(now))
         state = estimate if estimate is not None else self._carried_estimate(obs)
         said = NAN if fc is None else float(fc.pv_wh[0])
@@ -209,9 +260,10 @@ class Supervisor:
         if not 0 <= shift < len(fc):
             return None, 0
         clear = None if fc.pv_clearsky_wh is None else fc.pv_clearsky_wh[shift:]
+        grid = None if fc.grid_wh is None else fc.grid_wh[shift:]
         return self._repair(Forecast(pv_wh=fc.pv_wh[shift:], t_house_c=fc.t_house_c[shift:],
                                      secondary_wh=fc.secondary_wh[shift:],
-                                     pv_clearsky_wh=clear, time=now))
+                                     pv_clearsky_wh=clear, time=now, grid_wh=grid))
 
     def _carried_estimate(self, obs: Observation | None) -> StateEstimate:
         """A state for a step without an estimate: the last one's fridge one step on
@@ -253,9 +305,10 @@ class Supervisor:
         e_seen = estimate.e_bat_source in FRESH_SOURCES
         if on and e_seen:
             b = m.battery
-            load = m.fridge.energy_on_wh / m.eta_inverter
-            deliverable = pv + discharge_wh(float("inf"), estimate.e_bat_wh, b.e_lo_wh,
-                                            b.discharge_limit_wh, b.eta_discharge)
+            load = (m.fridge.energy_on_wh + self.always_on_wh) / m.eta_inverter
+            deliverable = pv + first_grid_wh(fc) + discharge_wh(
+                float("inf"), estimate.e_bat_wh, b.e_lo_wh, b.discharge_limit_wh,
+                b.eta_discharge)
             # a run the plant cannot power would brown out anyway
             on = int(load <= deliverable)
         cmd = Command(u_fr=on, u_s=0, charge=1, discharge=on)
@@ -278,7 +331,7 @@ class Supervisor:
             clear, _ = repair_series(clear, n, period)
         repaired = Forecast(pv_wh=np.clip(pv, 0.0, None), t_house_c=th,
                             secondary_wh=np.clip(sec, 0.0, None), pv_clearsky_wh=clear,
-                            time=forecast.time)
+                            time=forecast.time, grid_wh=_grid_over(forecast.grid_wh, n))
         return repaired, a + b + c
 
     def _check_pv(self, obs: Observation, fc: Forecast) -> tuple[Forecast, int]:
@@ -301,3 +354,15 @@ class Supervisor:
             n += int(over.sum())
             pv = np.minimum(pv, fc.pv_clearsky_wh)
         return (replace(fc, pv_wh=pv), n) if n else (fc, 0)
+
+
+def _grid_over(grid_wh: np.ndarray | None, n: int) -> np.ndarray | None:
+    """The expected grid over ``n`` steps: cut, or padded with its last step (a grid
+    expected up stays so, one expected gone stays gone); an unknown step (NaN) expects
+    none; None stays None."""
+    if grid_wh is None:
+        return None
+    x = np.nan_to_num(np.asarray(grid_wh, dtype=float)[:n], nan=0.0, posinf=0.0, neginf=0.0)
+    if len(x) < n:
+        x = np.concatenate([x, np.full(n - len(x), x[-1] if len(x) else 0.0)])
+    return np.clip(x, 0.0, None)

@@ -1,5 +1,7 @@
-"""What the service and a house say over MQTT (SERVICE.md): the topics, and the payloads as
-pure functions from the loop's vocabulary (``messages``) to bytes and back.
+"""What the service and a house say over MQTT (SERVICE.md): every topic (:class:`Topics`),
+and the payloads as pure functions from the loop's vocabulary (``messages``) to bytes and
+back; the simulated house's truth of a step (``house/truth``) from the step record's
+simulation-only columns (``sim.record.SIM_ONLY``).
 
 The parsers read what came off the wire, so they never raise: a payload that cannot be
 used is None, a field that cannot be used is a missing reading, and every rejection is a
@@ -15,11 +17,23 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, tzinfo
+from enum import StrEnum
 from typing import Any
 
 import pandas as pd
 
-from resilient_hems.messages import Command, GridStatus, Observation, Served
+from resilient_hems.messages import (
+    Command,
+    Decision,
+    DecisionSource,
+    GridStatus,
+    Observation,
+    Served,
+    StateEstimate,
+    StateSource,
+)
+from resilient_hems.sim.plant import PlantStep
+from resilient_hems.sim.record import DTYPES, NO_PV_FORECAST, SIM_ONLY, Col, step_record
 
 PREFIX = "hems"
 DISCOVERY_PREFIX = "homeassistant"  # Home Assistant's default discovery prefix
@@ -55,6 +69,8 @@ class Topics:
     service_availability: str = field(init=False)
     service_status: str = field(init=False)
     storm_watch: str = field(init=False)
+    house_truth: str = field(init=False)
+    house_grid_set: str = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.house_id, str) or not _HOUSE_ID.fullmatch(self.house_id):
@@ -67,7 +83,9 @@ class Topics:
                  "command": f"{prefix}/command",
                  "service_availability": f"{prefix}/service/availability",
                  "service_status": f"{prefix}/service/status",
-                 "storm_watch": f"{prefix}/storm_watch"}
+                 "storm_watch": f"{prefix}/storm_watch",
+                 "house_truth": f"{prefix}/house/truth",
+                 "house_grid_set": f"{prefix}/house/grid/set"}
         for name, topic in names.items():
             object.__setattr__(self, name, topic)
 
@@ -98,6 +116,23 @@ class StormWatch:
     """A storm warning (``storm_watch``): when the outage is expected; None: no warning."""
 
     outage_at: pd.Timestamp | None
+
+
+class ServiceMode(StrEnum):
+    """The service's mode (``service/status``, the plan's ``mode``, the status page)."""
+
+    STARTING = "starting"  # no step run yet
+    NORMAL = "normal"  # the grid up, no outage expected within the horizon
+    STORM_WATCH = "storm watch"  # the grid up, an outage expected within the horizon
+    OUTAGE = "outage"  # the grid down (or not reported up)
+
+
+@dataclass(frozen=True)
+class GridSwitch:
+    """The simulated house's grid switch (``house/grid/set``): the grid it is set to from
+    its next step on; None: no switch, the scenario's ``[grid]`` timeline."""
+
+    grid: GridStatus | None
 
 
 # ---------------------------------------------------------------------------- writing
@@ -147,6 +182,12 @@ def storm_watch_payload(watch: StormWatch) -> bytes:
     if watch.outage_at is None:
         return _dumps({})
     return _dumps({"outage_at": _time_text(watch.outage_at)})
+
+
+def grid_set_payload(switch: GridSwitch) -> bytes:
+    """``house/grid/set``: ``{"grid": "up"}``/``{"grid": "down"}``, or ``{}`` for the
+    scenario's timeline."""
+    return _dumps({} if switch.grid is None else {"grid": GridStatus(switch.grid).value})
 
 
 def status_payload(mode: str, last_step: pd.Timestamp | None) -> bytes:
@@ -252,6 +293,24 @@ def parse_storm_watch(payload: bytes, tz: Tz = None) -> tuple[StormWatch | None,
     return (None if outage_at is None else StormWatch(outage_at)), reasons
 
 
+def parse_grid_set(payload: bytes) -> tuple[GridSwitch | None, Reasons]:
+    """The grid switch in ``payload``: ``{"grid": "up"}`` or ``{"grid": "down"}``; ``{}``,
+    a null ``grid`` or an empty payload (the retained switch deleted) mean the scenario's
+    timeline. None, with a reason, when it is none of these: the house keeps what it had
+    (a grid the house half understood must not cut a house off, nor give it a grid)."""
+    if payload == b"":
+        return GridSwitch(None), []
+    obj, reason = _json_object(payload)
+    if obj is None:
+        return None, [reason]
+    value = obj.get("grid")
+    if value is None:
+        return GridSwitch(None), []
+    if isinstance(value, str) and value in _GRID_VALUES:
+        return GridSwitch(GridStatus(value)), []
+    return None, [f"grid: not 'up' or 'down': {_show(value)}"]
+
+
 # ------------------------------------------------------------------ Home Assistant
 
 
@@ -307,6 +366,67 @@ def discovery_messages(topics: Topics, device_name: str) -> list[tuple[str, byte
             "device_class": "outlet", **common}
         messages.append((topics.discovery("switch", object_id), _dumps(config)))
     return messages
+
+
+# ------------------------------------------------------- the simulated house's truth
+
+_NAN = float("nan")
+_PLACEHOLDER_ESTIMATE = StateEstimate(_NAN, _NAN, _NAN, _NAN, StateSource.UNSEEN,
+                                      StateSource.UNSEEN)
+_PLACEHOLDER_DECISION = Decision(Command(0, 0), DecisionSource.SAFE_DEFAULT)
+_SIM_AT = [(i, c) for i, c in enumerate(Col) if c in SIM_ONLY]
+
+
+def truth_values(step: PlantStep) -> dict[str, float | int]:
+    """The simulation-only columns of the step record of ``step``, by column name: taken
+    from ``sim.record.step_record`` itself, so the service's record holds exactly what the
+    in-process loop's does."""
+    record = step_record(None, _PLACEHOLDER_ESTIMATE, NO_PV_FORECAST, _PLACEHOLDER_DECISION,
+                         step)
+    return {c.value: int(record[i]) if DTYPES[c] == "int64" else float(record[i])
+            for i, c in _SIM_AT}
+
+
+def truth_payload(time: pd.Timestamp, values: dict[str, float | int]) -> bytes:
+    """``house/truth``: the step's start and its simulation-only values (NaN: null)."""
+    doc: dict[str, Any] = {"time": pd.Timestamp(time).isoformat()}
+    doc |= {k: (v if isinstance(v, int) or math.isfinite(v) else None)
+            for k, v in values.items()}
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def parse_truth(payload: bytes, tz: Any = None
+                ) -> tuple[tuple[pd.Timestamp, dict[str, float | int]] | None, list[str]]:
+    """The step's start and its simulation-only values from ``house/truth``; None, with
+    the reasons, when the payload is not one (its time unusable, a value of the wrong
+    type). A column left out stays unknown; other keys are ignored."""
+    try:
+        doc = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        return None, [f"not JSON: {type(exc).__name__}"]
+    if not isinstance(doc, dict):
+        return None, ["not a JSON object"]
+    try:
+        stamp = datetime.fromisoformat(doc.get("time"))
+        if stamp.utcoffset() is None:
+            return None, ["time: no UTC offset"]
+        when = pd.Timestamp(stamp)
+    except (TypeError, ValueError):
+        return None, [f"time: not an ISO 8601 time: {str(doc.get('time'))[:40]!r}"]
+    values: dict[str, float | int] = {}
+    reasons = []
+    for c in SIM_ONLY:
+        if c.value not in doc or doc[c.value] is None:
+            continue
+        v = doc[c.value]
+        whole = DTYPES[c] == "int64"
+        if isinstance(v, bool) or not isinstance(v, int if whole else int | float):
+            reasons.append(f"{c.value}: wrong type ({type(v).__name__})")
+        else:
+            values[c.value] = int(v) if whole else float(v)
+    if reasons:
+        return None, reasons
+    return (when if tz is None else when.tz_convert(tz), values), []
 
 
 # ---------------------------------------------------------------------------- helpers

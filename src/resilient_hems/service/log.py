@@ -72,9 +72,10 @@ from resilient_hems.sim.record import (
 FILENAME = "hems.sqlite"
 """The log's file name in the service's state folder."""
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """``PRAGMA user_version`` of a log this module writes; raise it with any change of the
-tables (a column of :class:`Col` added or renamed included)."""
+tables (a column of :class:`Col` added or renamed included). 2: the steps gained
+``grid_import_wh`` and ``always_on_served_wh``."""
 
 RAN = "ran"
 MISSED = "missed"
@@ -198,6 +199,12 @@ def _check(db: sqlite3.Connection, path: Path) -> None:
     if version == 0 and tables:
         raise ServiceLogError(f"{path}: a SQLite database that is not a hems service log "
                               f"(tables {', '.join(tables)})")
+    if 0 < version < SCHEMA_VERSION:
+        # an older log's rows lack columns of today's record: none can be made up, so the
+        # log is not converted (and not touched); a new one starts elsewhere
+        raise ServiceLogError(f"{path}: a service log of schema version {version}, older "
+                              f"than this version of hems's ({SCHEMA_VERSION}): move it away "
+                              "(or use another --state) to start a new log")
     if version not in (0, SCHEMA_VERSION):
         raise ServiceLogError(f"{path}: a service log of schema version {version}; this "
                               f"version of hems reads version {SCHEMA_VERSION}")

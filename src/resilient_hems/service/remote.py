@@ -3,7 +3,8 @@
 
 Everything the house says arrives in paho's thread (:meth:`RemotePlant.hear`) and is only
 kept there: the newest observation, the clock, the house's availability; a simulated
-house's truth of a step is handed on (``on_truth``) for the log. The loop's thread takes
+house's truth of a step is handed on (``on_truth``) for the log, and a storm watch
+(``storm_watch``, anyone's) to ``on_storm_watch``. The loop's thread takes
 what it needs when it needs it, so a house that is late, silent or sends garbage costs the
 step its readings (the estimator and the supervisor act on missing ones), never the loop.
 """
@@ -22,18 +23,22 @@ from resilient_hems.messages import Ack, Command, Observation
 from resilient_hems.service.codec import (
     ONLINE,
     HouseClock,
+    StormWatch,
     Topics,
     command_payload,
     parse_clock,
     parse_observation,
+    parse_storm_watch,
+    parse_truth,
 )
-from resilient_hems.service.house import parse_truth, truth_topic
 from resilient_hems.service.mqtt import MqttLink
 
 EventSink = Callable[[str, str], None]
 """Where a rejected payload or a change of the house is told: (kind, text)."""
 TruthSink = Callable[[pd.Timestamp, dict[str, float | int]], None]
 """Where a simulated house's truth of a step goes: (the step's start, its values)."""
+WatchSink = Callable[[StormWatch], None]
+"""Where a storm watch heard goes (one that is withdrawn too: ``outage_at`` None)."""
 
 
 STOP_CHECK_S = 0.25
@@ -126,8 +131,9 @@ class RemotePlant:
     is counted once); one a step old is used if nothing newer comes. Without one, every
     reading is missing. ``apply`` publishes the command (QoS 1) and returns its receipt:
     what the house did arrives in its next observation (and a simulated house's truth, to
-    ``on_truth``, if set). ``step_s``, ``e_bat_max_wh`` and ``tz`` are the scenario's, for
-    the codec; ``events(kind, text)`` hears rejections and the house's comings and goings;
+    ``on_truth``, if set; a storm watch, to ``on_storm_watch``, if set). ``step_s``,
+    ``e_bat_max_wh`` and ``tz`` are the scenario's, for the codec; ``events(kind, text)``
+    hears rejections and the house's comings and goings;
     once ``stop`` is set, ``observe`` raises :class:`Stopped`."""
 
     def __init__(self, topics: Topics, step_s: int, e_bat_max_wh: float, tz: Any,
@@ -136,12 +142,12 @@ class RemotePlant:
         self.topics, self.step_s, self.e_bat_max_wh, self.tz = topics, step_s, e_bat_max_wh, tz
         self.observe_wait_s = observe_wait_s
         self.events, self.on_truth = events, on_truth
+        self.on_storm_watch: WatchSink | None = None
         self.stop = threading.Event() if stop is None else stop
         self.time = HouseTime()
         self.link: MqttLink | None = None
         self.truth_seen = False  # a simulated house (it sends house/truth)
         self.last: Observation | None = None  # the observation the last step got
-        self._truth = truth_topic(topics)
         self._held = threading.Condition()
         self._newest: bytes | None = None  # the newest house/state payload, parsed when used
         self._newest_time: pd.Timestamp | None = None
@@ -150,7 +156,8 @@ class RemotePlant:
     @property
     def subscriptions(self) -> tuple[str, ...]:
         t = self.topics
-        return (t.house_state, t.house_clock, t.house_availability, self._truth)
+        return (t.house_state, t.house_clock, t.house_availability, t.house_truth,
+                t.storm_watch)
 
     def connect(self, url: str, client_id: str, **link_options: Any) -> MqttLink:
         """The service's link to the broker, with this plant hearing the house's topics;
@@ -178,7 +185,7 @@ class RemotePlant:
                                         f"scenario's {self.step_s}")
             else:
                 self.time.update(clock)
-        elif topic == self._truth:
+        elif topic == t.house_truth:
             got, reasons = parse_truth(payload, self.tz)
             if got is None:
                 self.events("rejected", f"{topic}: {'; '.join(reasons)}")
@@ -186,6 +193,13 @@ class RemotePlant:
                 self.truth_seen = True
                 if self.on_truth is not None:
                     self.on_truth(*got)
+        elif topic == t.storm_watch:
+            watch, reasons = parse_storm_watch(payload, self.tz)
+            if watch is None:
+                self.events("rejected", f"{topic}: {'; '.join(reasons)}; the watch known "
+                                        "before stands")
+            elif self.on_storm_watch is not None:
+                self.on_storm_watch(watch)
         elif topic == t.house_availability:
             self.events("house", "online" if payload == ONLINE else
                         f"{payload.decode('utf-8', 'replace')[:40] or 'availability deleted'}")

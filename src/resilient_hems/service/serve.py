@@ -12,6 +12,14 @@ A restart on the same ``--state`` resumes after the log's last step (the steps i
 away are logged missed); the estimator and the controller start fresh, since their state
 is not kept. A log is one scenario's: the resolved scenario's TOML is kept in it, and a
 service started on it with another scenario is refused.
+
+The grid: the forecaster is wrapped in ``forecast.grid.GridForecaster``, whose timeline
+(:class:`StormWatchKeeper`) starts as the scenario's ``[grid]`` and follows the
+``storm_watch`` topic (retained, so a restarted service hears it again): a watch says when
+the outage is expected, known from when it was heard; one withdrawn gives the scenario's
+timeline back. While the house reports the grid up, the grid is expected to stay unless a
+watch says otherwise, so the supervisor keeps normal mode; with an outage within the
+horizon the MPC plans with the grid until it; with the grid down, the MPC as ever.
 """
 
 from __future__ import annotations
@@ -22,27 +30,35 @@ import math
 import queue
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from resilient_hems.config import ScenarioConfig, parse_config, to_toml
+from resilient_hems.config import ScenarioConfig, to_toml
 from resilient_hems.control.factory import make_controller
 from resilient_hems.control.mpc.controller import MPCController
 from resilient_hems.control.mpc.problem import Plan
-from resilient_hems.control.supervisor import Supervisor
+from resilient_hems.control.supervisor import Supervisor, normal_mode
 from resilient_hems.estimate import make_estimator
-from resilient_hems.exogenous import Exogenous, build_exogenous
-from resilient_hems.messages import GridStatus, Observation
+from resilient_hems.exogenous import Exogenous, GridTimeline, build_exogenous, import_limit_wh
+from resilient_hems.forecast.factory import make_forecaster
+from resilient_hems.forecast.grid import GridForecaster
+from resilient_hems.messages import Forecast, GridStatus, Observation
 from resilient_hems.metrics import food_metrics, run_metrics
 from resilient_hems.service.clock import LiveClock
-from resilient_hems.service.codec import Topics, discovery_messages, status_payload
+from resilient_hems.service.codec import (
+    ServiceMode,
+    StormWatch,
+    Topics,
+    discovery_messages,
+    status_payload,
+)
 from resilient_hems.service.house import CONNECT_TIMEOUT_S, client_id
+from resilient_hems.service.house_state import scenario_difference
 from resilient_hems.service.log import MISSED_ERROR, ServiceLog
 from resilient_hems.service.mqtt import parse_broker_url
 from resilient_hems.service.remote import RemotePlant, Stopped
@@ -57,6 +73,11 @@ CLOCK_WAIT_S = 60.0
 TRUTH_WAIT_MAX_S = 10.0
 """At the end, the longest wait for the truth of the last step run [wall s]."""
 METRICS_FILE = "metrics.json"
+DEFAULT_HTTP_HOST = "127.0.0.1"
+"""Where the status page listens by default: this machine only. The page is read-only,
+but it shows the house's state and the family's fridge to whoever reaches it."""
+EVERY_INTERFACE = ("0.0.0.0", "::", "")
+"""The hosts that bind every interface: the service then says the page is the network's."""
 SCENARIO_KEY = "scenario_toml"
 CONTROLLER_KEY = "controller"
 GRID_KEY = "grid"  # the last observation's grid, for the status page (SERVICE.md)
@@ -76,6 +97,72 @@ class ServeResult:
     metrics_path: Path
     note: str
     stopped_by: str = ""  # "": it reached its last step
+
+
+# ------------------------------------------------------------------------ the grid
+
+
+_NO_ARRAY = np.empty(0)
+
+
+def service_mode(obs: Observation | None, grid: GridForecaster, now: pd.Timestamp
+                 ) -> ServiceMode:
+    """The service's mode at the step at ``now``: outage unless the house reports the grid
+    up (no observation: not reported); else the supervisor's own test
+    (``control.supervisor.normal_mode``) on the grid this step's forecast expects."""
+    if obs is None or obs.grid is not GridStatus.UP:
+        return ServiceMode.OUTAGE
+    expected = Forecast(pv_wh=_NO_ARRAY, t_house_c=_NO_ARRAY, secondary_wh=_NO_ARRAY,
+                        grid_wh=grid.expected_wh(now))
+    return ServiceMode.NORMAL if normal_mode(obs, expected) else ServiceMode.STORM_WATCH
+
+
+class StormWatchKeeper:
+    """The grid the service's forecaster expects (``grid.timeline``), from the scenario's
+    ``[grid]`` and the storm watches heard (:meth:`hear`, paho's thread).
+
+    The scenario's timeline is the starting point, with the grid's import limit whatever
+    it says (a house reported up, a scenario down from its start switched up say, expects
+    its grid to stay). A watch makes it ``GridTimeline(outage_at, limit, watch_from=the
+    service's time when heard)``; before the house's first clock (a retained watch heard
+    at start) the scenario's start, since every step the service runs comes after. A watch
+    withdrawn gives the scenario's timeline back. Each is an event in the log. The
+    timeline is replaced whole, one reference, so the step loop reads one or the other."""
+
+    def __init__(self, grid: GridForecaster, start: pd.Timestamp,
+                 now: Callable[[], pd.Timestamp | None],
+                 event: Callable[[str, str], None]) -> None:
+        self.grid, self.start, self.now, self.event = grid, start, now, event
+        self.base = grid.timeline  # the scenario's (:func:`grid_forecaster`)
+
+    def hear(self, watch: StormWatch) -> None:
+        if watch.outage_at is None:
+            base = self.base
+            self.grid.timeline = base
+            told = ("the grid expected to stay while up"
+                    if base.watch_from is None or base.outage_at is None
+                    else f"its own watch, from {base.watch_from.isoformat()}, of an outage at "
+                         f"{base.outage_at.isoformat()}")
+            self.event("storm_watch", f"none: the scenario's grid timeline ({told})")
+            return
+        now = self.now()
+        heard = self.start if now is None else now
+        self.grid.timeline = GridTimeline(watch.outage_at, self.base.import_limit_wh,
+                                          watch_from=heard)
+        self.event("storm_watch", f"outage expected at {watch.outage_at.isoformat()}, heard "
+                                  f"at {heard.floor('s').isoformat()}")
+
+
+def grid_forecaster(scenario: Scenario, exo: Exogenous) -> GridForecaster:
+    """The scenario's forecaster (``sim.loop.forecaster_of``, its faults included) with
+    the grid expected added outermost, as a simulation adds it
+    (``sim.loop.run_closed_loop``), on the scenario's timeline with the grid's import
+    limit (:class:`StormWatchKeeper`); so a run with the grid down throughout is the
+    simulation's, as is one on the scenario's own ``[grid]``."""
+    cfg = scenario.config
+    timeline = replace(GridTimeline.of(cfg), import_limit_wh=import_limit_wh(cfg))
+    return GridForecaster(forecaster_of(cfg, exo), timeline, cfg.controller.horizon_steps,
+                          cfg.simulation.step_s)
 
 
 # ------------------------------------------------------------------ the log as sink
@@ -166,12 +253,14 @@ class LogSink:
     and the service's status, written by :attr:`writer`; the house's truth of a step goes
     into the step's simulation-only columns whenever it comes (:meth:`truths`), held until
     the step's row is there if it comes first. ``close`` leaves the log open: the last
-    step's truth may still be on its way."""
+    step's truth may still be on its way. ``grid``: the forecaster whose expected grid
+    gives the step's mode (:func:`service_mode`)."""
 
     def __init__(self, service_log: ServiceLog, plant: RemotePlant, controller: Supervisor,
-                 step_s: int, publish_status: Callable[[str, pd.Timestamp], None]) -> None:
+                 step_s: int, publish_status: Callable[[str, pd.Timestamp], None],
+                 grid: GridForecaster) -> None:
         self.log, self.plant, self.controller = service_log, plant, controller
-        self.step_s, self.publish_status = step_s, publish_status
+        self.step_s, self.publish_status, self.grid = step_s, publish_status, grid
         self._lock = threading.Condition()
         self._pending: dict[pd.Timestamp, Truth] = {}
         self._completed: pd.Timestamp | None = None  # the newest step completed
@@ -190,7 +279,7 @@ class LogSink:
         if grid.value != self._grid:  # written when it changes: each write is a sync
             self.writer.state(GRID_KEY, grid.value)
             self._grid = grid.value
-        mode = "normal" if grid is GridStatus.UP else "outage"
+        mode = service_mode(obs, self.grid, time).value
         inner = self.controller.inner
         plan = inner.last_plan if isinstance(inner, MPCController) else None
         if plan is not self._plan[0]:  # a fresh plan: made at this step
@@ -276,15 +365,10 @@ def keep_scenario(service_log: ServiceLog, scenario: Scenario) -> None:
     if logged != name:
         raise ServiceError(f"{where} is the log of controller {logged}, not {name}: use "
                            "another --state (or the same --controller)")
-    before = parse_config(tomllib.loads(stored), str(where)).model_dump(mode="json")
-    now = cfg.model_dump(mode="json")
-    for section in now:
-        for key in now[section]:
-            if before[section].get(key) != now[section][key]:
-                raise ServiceError(
-                    f"{where} is the log of another scenario ({section}.{key} = "
-                    f"{json.dumps(before[section].get(key))} there, "
-                    f"{json.dumps(now[section][key])} here): use another --state")
+    differs = scenario_difference(stored, cfg, str(where))
+    if differs is not None:
+        raise ServiceError(f"{where} is the log of another scenario ({differs}): use another "
+                           "--state")
 
 
 def logged_steps(service_log: ServiceLog, cfg: ScenarioConfig) -> int:
@@ -308,15 +392,19 @@ def log_metrics(frame: pd.DataFrame, cfg: ScenarioConfig) -> tuple[dict[str, Any
     without a complete record (missed, or their truth never came), the metrics of those
     that have one and a note saying so (``run_metrics`` scores no step that did not run
     with its outcome known), with the counts, and the food-safety verdicts of the whole
-    log, holes counted against the food."""
+    log, holes counted against the food. An empty log (a service stopped before its first
+    step) has no metrics, only the note and the counts."""
     fr, sim = cfg.fridge, cfg.simulation
+    if not len(frame):
+        note = "no metrics: the log holds no step"
+        return {"note": note, "log_steps": 0, "missed_steps": 0, "scored_steps": 0}, note
 
     def metrics(ts: pd.DataFrame) -> dict[str, Any]:
         return run_metrics(ts, sim.step_s, fr.t_low_c, fr.t_high_c,
-                           food=cfg.food_safety.rules())
+                           food=cfg.food_safety.rules(), always_on_w=cfg.loads.always_on_w)
 
     complete = np.isfinite(frame[_CHECKED].to_numpy(dtype=float)).all(axis=1)
-    if len(frame) and complete.all():
+    if complete.all():
         return metrics(frame), ""
     missed = int((frame[Col.STEP_ERROR.value] == MISSED_ERROR).sum())
     scored = int(complete.sum())
@@ -344,9 +432,10 @@ def write_metrics(frame: pd.DataFrame, cfg: ScenarioConfig, path: Path) -> str:
 # ------------------------------------------------------------------------- the service
 
 
-def status_server(state_dir: Path, port: int) -> Any:
-    """The status page (``service.status``, another slice) on ``port``: a ServiceError
-    while that module is not there."""
+def status_server(state_dir: Path, host: str, port: int) -> Any:
+    """The status page (``service.status``, another slice) on ``host:port``: a
+    ServiceError while that module is not there, or when the address cannot be bound (a
+    port in use, a host that is none of this machine's)."""
     try:
         from resilient_hems.service.status import start_status_server
     except ModuleNotFoundError as exc:
@@ -354,7 +443,11 @@ def status_server(state_dir: Path, port: int) -> Any:
             raise
         raise ServiceError("--http: the status page (resilient_hems.service.status) is not "
                            "built yet") from None
-    return start_status_server(state_dir, port=port)
+    try:
+        return start_status_server(state_dir, host=host, port=port)
+    except OSError as exc:
+        raise ServiceError(f"--http-host {host} --http {port}: the status page cannot listen "
+                           f"there: {exc.strerror or exc}") from None
 
 
 def warm_up(scenario: Scenario, exo: Exogenous) -> None:
@@ -362,13 +455,15 @@ def warm_up(scenario: Scenario, exo: Exogenous) -> None:
     process's first solve loads the DP's kernels and fills caches (tens of ms, which at a
     high speed is a step's command sent late); the service's own parts stay untouched.
     A part that raises here only costs the warm-up (logged): the step loop gives a failing
-    part's step the safe default, and the service must not die before it."""
+    part's step the safe default, and the service must not die before it. The forecaster
+    is the scenario's without its faults: a failure injected at the first step would skip
+    the solve the warm-up is for."""
     cfg = scenario.config
     now = exo.times[0]
     obs = Observation(time=now, t_fr_c=cfg.fridge.initial_temp_c,
                       e_bat_wh=cfg.battery.initial_energy_wh)
     try:
-        forecast = forecaster_of(cfg, exo).forecast(now, obs)
+        forecast = make_forecaster(cfg, exo).forecast(now, obs)
         estimate = make_estimator(cfg).estimate(obs, forecast)
         make_controller(scenario.run).decide(obs, forecast, estimate)
     except Exception as exc:  # the loop handles the part's failure at its step
@@ -377,16 +472,18 @@ def warm_up(scenario: Scenario, exo: Exogenous) -> None:
 
 def serve(scenario: Scenario, url: str, state_dir: Path, *, speed: float | None = None,
           house_id: str = "house", stop_after_steps: int | None = None,
-          http_port: int | None = None, stop: threading.Event | None = None,
+          http_port: int | None = None, http_host: str = DEFAULT_HTTP_HOST,
+          stop: threading.Event | None = None,
           notes: Callable[[str], None] = log.info) -> ServeResult:
     """Run the service for the resolved ``scenario`` against the house ``house_id`` on the
     broker at ``url`` until its log holds ``stop_after_steps`` steps (default: the
     scenario's) or ``stop`` is set; then write ``state_dir/metrics.json``.
 
     ``speed``: the house's, if given (checked against its clock); ``http_port``: the
-    status page's. A ServiceError, ValueError (a bad URL or house id), TimeoutError (no
-    broker, no house clock), ``mqtt.MqttError`` or ``log.ServiceLogError`` for what the
-    user can fix; each message is one line."""
+    status page's, on ``http_host`` (this machine only by default; SERVICE.md). A
+    ServiceError, ValueError (a bad URL or house id), TimeoutError (no broker, no house
+    clock), ``mqtt.MqttError`` or ``log.ServiceLogError`` for what the user can fix; each
+    message is one line."""
     cfg = scenario.config
     n_steps = cfg.simulation.n_steps
     topics = Topics(house_id)
@@ -405,7 +502,7 @@ def serve(scenario: Scenario, url: str, state_dir: Path, *, speed: float | None 
         stopped_by = ""
         if logged_steps(service_log, cfg) < stop_after:
             stopped_by = _run(scenario, url, service_log, topics, speed, stop_after,
-                              http_port, stop, notes)
+                              http_port, http_host, stop, notes)
         frame = service_log.frame()
         note = write_metrics(frame, cfg, state_dir / METRICS_FILE)
     finally:
@@ -415,15 +512,17 @@ def serve(scenario: Scenario, url: str, state_dir: Path, *, speed: float | None 
 
 
 def _run(scenario: Scenario, url: str, service_log: ServiceLog, topics: Topics,
-         speed: float | None, stop_after: int, http_port: int | None,
+         speed: float | None, stop_after: int, http_port: int | None, http_host: str,
          stop: threading.Event, notes: Callable[[str], None]) -> str:
     """:func:`serve`'s run, on its open log: how it ended ("": at its last step)."""
     cfg = scenario.config
     step_s = cfg.simulation.step_s
-    server = status_server(service_log.path.parent, http_port) if http_port is not None \
-        else None
+    server = status_server(service_log.path.parent, http_host, http_port) \
+        if http_port is not None else None
     if server is not None:
-        notes(f"status page on http://127.0.0.1:{server.port}/")
+        notes(f"status page on {server.url}" + (
+            " (every interface: anyone on the network can read it)"
+            if http_host in EVERY_INTERFACE else ""))
     exo = build_exogenous(cfg)
     warm_up(scenario, exo)
     controller = make_controller(scenario.run)
@@ -438,14 +537,18 @@ def _run(scenario: Scenario, url: str, service_log: ServiceLog, topics: Topics,
 
     plant = RemotePlant(topics, step_s, cfg.battery.capacity_wh, exo.times.tz,
                         observe_wait_s=0.0, events=event, stop=stop)
-    sink = LogSink(service_log, plant, controller, step_s, publish_status)
+    forecaster = grid_forecaster(scenario, exo)
+    sink = LogSink(service_log, plant, controller, step_s, publish_status, forecaster)
     plant.on_truth = sink.writer.truth
+    plant.on_storm_watch = StormWatchKeeper(
+        forecaster, exo.times[0],
+        lambda: plant.time.now() if plant.time.clock is not None else None, event).hear
     link = plant.connect(url, client_id(topics, "service"))
     try:
         link.wait_connected(CONNECT_TIMEOUT_S)
         for topic, payload in discovery_messages(topics, f"resilient-hems {topics.house_id}"):
             link.publish(topic, payload, qos=1, retain=True)
-        publish_status("starting", service_log.last_time())
+        publish_status(ServiceMode.STARTING.value, service_log.last_time())
         house = plant.time.wait_first(CLOCK_WAIT_S, stop)
         if speed is not None and not math.isclose(speed, house.speed):
             raise ServiceError(f"--speed {speed:g}, but the house runs at {house.speed:g} "
@@ -460,7 +563,7 @@ def _run(scenario: Scenario, url: str, service_log: ServiceLog, topics: Topics,
                           on_missed=sink.missed)
         ended = ""
         try:
-            run_loop(plant, forecaster_of(cfg, exo), make_estimator(cfg), controller,
+            run_loop(plant, forecaster, make_estimator(cfg), controller,
                      clock, sink, limits=cfg.supervisor)
         except Stopped:
             ended = "signal"

@@ -22,9 +22,10 @@ The functions are pure (:func:`status_data` of a log, :func:`status_of` of what 
 
 Decisions (SERVICE.md says them too):
 
-* mode: the last plan's ``mode``; without a plan, the grid's (``up``: normal, ``down``:
-  outage). The grid: the service's state ``grid`` (``"up"``/``"down"``), else what the
-  plan's mode says of it. Either unknown is shown as unknown.
+* mode: the last plan's ``mode`` (``normal``, ``storm watch``: the grid up and an outage
+  expected within the horizon, ``outage``); without a plan, the grid's (``up``: normal,
+  ``down``: outage). The grid: the service's state ``grid`` (``"up"``/``"down"``), else
+  what the plan's mode says of it. Either unknown is shown as unknown.
 * the fridge temperature and the battery energy are the last step's readings
   (``measured_*``); a reading that is missing is replaced by the estimator's (``est_*``)
   and labelled "estimate"; neither: unknown.
@@ -40,8 +41,8 @@ Decisions (SERVICE.md says them too):
   (warm, without power); ``unknown`` if it fails so but would hold were the unknowns
   favourable, or no step has finished; ``unsafe`` if it fails either way. So a verdict
   never rests on missing data being good.
-* the last fallbacks: the steps whose ``source`` is not ``mpc``/``baseline`` (a missed
-  step's is empty), newest first, and the newest events.
+* the last fallbacks: the steps whose ``source`` is not ``mpc``/``baseline``/``normal`` (a
+  missed step's is empty), newest first, and the newest events.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ import html
 import json
 import logging
 import math
+import socket
 import sqlite3
 import threading
 import tomllib
@@ -69,6 +71,7 @@ from resilient_hems.food_safety import DEFAULT_RULES, FoodSafetyRules, food_safe
 from resilient_hems.messages import DecisionSource
 from resilient_hems.metrics import fridge_needs
 from resilient_hems.report.status_figure import PLAN_LISTS, PlanSeries, status_plot
+from resilient_hems.service.codec import ServiceMode
 from resilient_hems.service.log import (
     FILENAME,
     MISSED_ERROR,
@@ -96,10 +99,14 @@ DEFAULT_BAND_C = (0.0, 4.0)
 """The fridge band without a stored configuration [degC] (``config.FridgeConfig``)."""
 DEFAULT_STEP_S = 600
 """The step without a stored configuration, plan or two steps to tell it by [s]."""
-NORMAL_SOURCES = (DecisionSource.MPC.value, DecisionSource.BASELINE.value)
-"""Sources of a step that is no fallback."""
-MODES = {"normal": "up", "outage": "down"}
-"""A plan's modes and the grid each means (SERVICE.md, "The plan")."""
+NORMAL_SOURCES = (DecisionSource.MPC.value, DecisionSource.BASELINE.value,
+                  DecisionSource.NORMAL.value)
+"""Sources of a step that is no fallback (``normal``: the grid up, the supervisor's normal
+mode, which is what the house should do then, not a link of the fallback chain)."""
+MODES = {ServiceMode.NORMAL.value: "up", ServiceMode.STORM_WATCH.value: "up",
+         ServiceMode.OUTAGE.value: "down"}
+"""A plan's modes and the grid each means (SERVICE.md, "The plan"); a grid alone tells
+the first mode that means it (up: normal, the watch being the plan's to say)."""
 
 
 # -- what the log holds --------------------------------------------------------------------------
@@ -495,6 +502,7 @@ main { padding: 16px 24px; }
 .tag { display: inline-block; padding: 3px 10px; border-radius: 12px; font-weight: bold; }
 .mode-outage { background: #dc2626; color: #fff; }
 .mode-normal { background: #16a34a; color: #fff; }
+.mode-storm-watch { background: #7c3aed; color: #fff; }
 .mode-unknown, .tag.unknown { background: #f59e0b; color: #111827; }
 .tag.safe { background: #16a34a; color: #fff; }
 .tag.unsafe { background: #dc2626; color: #fff; }
@@ -558,7 +566,8 @@ def render_html(data: Mapping[str, Any], refresh_s: float = REFRESH_S) -> str:
     band = data["band_c"]
     header = (
         f'<header><h1>Resilient HEMS</h1>'
-        f'<span>mode <span id="mode" class="tag mode-{_e(mode)}">{_e(mode)}</span> '
+        f'<span>mode <span id="mode" class="tag mode-{_e(mode.replace(" ", "-"))}">'
+        f'{_e(mode)}</span> '
         f'<span class="note" style="display:inline;color:#d1d5db">{_e(mode_from)}</span>'
         f"</span><span>grid <b id=\"grid\">{_e(grid)}</b></span>"
         f'<span>last step <b id="last-step">{_e(_when(last["time"]))}</b>'
@@ -630,6 +639,12 @@ class _Snapshot(NamedTuple):
     data: dict[str, Any]
 
 
+class _IPv6Server(ThreadingHTTPServer):
+    """The server on an IPv6 address (``::1``, ``::``): the stdlib's binds IPv4 only."""
+
+    address_family = socket.AF_INET6
+
+
 class StatusServer:
     """The status page of the log in ``state_dir`` (module docstring), served by a
     ``ThreadingHTTPServer`` in a daemon thread from :func:`start_status_server`:
@@ -649,7 +664,8 @@ class StatusServer:
         self._snapshot: _Snapshot | None = None
         self._snapshot_key: tuple[Any, ...] | None = None
         self._plot: tuple[tuple[Any, ...], bytes] | None = None
-        self._httpd = ThreadingHTTPServer((host, port), _Handler)
+        server = _IPv6Server if ":" in host else ThreadingHTTPServer
+        self._httpd = server((host, port), _Handler)
         self._httpd.status_server = self  # type: ignore[attr-defined]
         self.host = host
         self.port: int = self._httpd.server_address[1]

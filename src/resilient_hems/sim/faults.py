@@ -1,21 +1,33 @@
-"""Sensor faults: missing, frozen and noisy readings, and flow meters that drift.
+"""Sensor faults: missing, frozen and noisy readings, and flow meters that drift; and a
+forecaster that fails.
 :class:`FaultySensors` wraps a plant, so the plant runs on the truth and only what the
-controller reads is corrupted; the loop has no fault code (forecast faults:
-``forecast.faulty``, solver faults: ``control.mpc.faulty``, random streams:
-``fault_streams``; the fridge's door openings are the plant's own disturbance).
+controller reads is corrupted; :class:`FailingForecaster` wraps a forecaster, which then
+raises at seeded steps (``[faults] forecaster_failure_rate``). The loop has no fault code:
+it gives a step whose part raised the supervisor's safe default (``sim.loop``). Forecast
+values' faults: ``forecast.faulty``, solver faults: ``control.mpc.faulty``, random
+streams: ``fault_streams``; the fridge's door openings are the plant's own disturbance.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from resilient_hems.config import FaultConfig
-from resilient_hems.fault_streams import SENSOR_NOISE, SENSOR_STALE, fault_stream
-from resilient_hems.messages import Ack, Command, Observation
+from resilient_hems.fault_streams import DOOR, SENSOR_NOISE, SENSOR_STALE, fault_stream
+from resilient_hems.forecast.base import Forecaster
+from resilient_hems.messages import Ack, Command, Forecast, Observation
 from resilient_hems.sim.plant import Plant
+
+FORECASTER_FAILURE = DOOR + 1
+"""The random stream of the forecaster's failures: the family after ``fault_streams``'
+last, as its rule for a new one says (the streams before it stay as they were). It belongs
+in ``fault_streams`` with the others; it is here while that module is another change's."""
+
+FORECASTER_FAILURE_MESSAGE = "injected forecaster failure ([faults] forecaster_failure_rate)"
 
 
 @dataclass
@@ -61,6 +73,22 @@ class FaultySensors:
     def apply(self, command: Command, now: pd.Timestamp) -> Ack:
         return self.plant.apply(command, now)
 
+    def snapshot(self) -> dict[str, Any]:
+        """The faults' state, as JSON data: the random streams' positions and the frozen
+        readings, for a house that is restarted to go on reading as it would have
+        (:meth:`restore`)."""
+        return {"noise": self._noise.bit_generator.state,
+                "stale": self._stale_rng.bit_generator.state,
+                "frozen": {name: [float(value), since.isoformat(), until.isoformat()]
+                           for name, (value, since, until) in self._frozen.items()}}
+
+    def restore(self, saved: dict[str, Any]) -> None:
+        """Go on from a :meth:`snapshot` (a KeyError or ValueError for one that is not)."""
+        self._noise.bit_generator.state = saved["noise"]
+        self._stale_rng.bit_generator.state = saved["stale"]
+        self._frozen = {name: (float(value), pd.Timestamp(since), pd.Timestamp(until))
+                        for name, (value, since, until) in saved["frozen"].items()}
+
     def _stale(self, name: str, value: float, now: pd.Timestamp) -> tuple[float, float]:
         """A frozen sensor repeats the reading it froze at; its age grows [s]."""
         if name in self._frozen:
@@ -72,3 +100,40 @@ class FaultySensors:
             spell = pd.Timedelta(seconds=self.cfg.stale_steps * self.step_s)
             self._frozen[name] = (value, now, now + spell)
         return value, 0.0
+
+
+def forecaster_failures(cfg: FaultConfig, times: pd.DatetimeIndex) -> frozenset[pd.Timestamp]:
+    """The steps of ``times`` (a scenario's, from its start) at which the forecaster fails:
+    each with probability ``forecaster_failure_rate``, one draw per step of ``times`` from
+    the stream of its own (``seed``). So the steps are a function of the scenario alone:
+    the same in a simulation and in the live service (a restarted one's too, and whatever
+    steps it missed), and other faults do not move them."""
+    stream = np.random.SeedSequence(cfg.seed).spawn(FORECASTER_FAILURE + 1)[FORECASTER_FAILURE]
+    draws = np.random.default_rng(stream).random(len(times))
+    return frozenset(times[draws < cfg.forecaster_failure_rate])
+
+
+@dataclass(frozen=True)
+class FailingForecaster:
+    """``forecaster``, whose forecast of a step starting at one of ``at`` raises
+    ``RuntimeError`` once it is made: the failure costs that step its forecast and nothing
+    else (the forecaster's own state, a persistence forecaster's history say, and the
+    other faults' random streams go on as in a run without it)."""
+
+    forecaster: Forecaster
+    at: frozenset[pd.Timestamp]
+
+    def forecast(self, now: pd.Timestamp, observation: Observation) -> Forecast:
+        made = self.forecaster.forecast(now, observation)
+        if now in self.at:
+            raise RuntimeError(FORECASTER_FAILURE_MESSAGE)
+        return made
+
+
+def failing_forecaster(forecaster: Forecaster, cfg: FaultConfig,
+                       times: pd.DatetimeIndex) -> Forecaster:
+    """``forecaster``, failing at :func:`forecaster_failures` of ``times`` when
+    ``forecaster_failure_rate`` is above 0; else ``forecaster`` itself."""
+    if cfg.forecaster_failure_rate <= 0:
+        return forecaster
+    return FailingForecaster(forecaster, forecaster_failures(cfg, times))

@@ -46,8 +46,9 @@ from resilient_hems.exogenous import Exogenous
 from resilient_hems.forecast.base import Forecaster
 from resilient_hems.forecast.factory import make_forecaster
 from resilient_hems.forecast.faulty import FaultyForecaster
+from resilient_hems.forecast.grid import with_grid
 from resilient_hems.messages import Command, Decision, Forecast, Observation, StateEstimate
-from resilient_hems.sim.faults import FaultySensors
+from resilient_hems.sim.faults import FaultySensors, failing_forecaster
 from resilient_hems.sim.plant import Plant, SimulatedAck, SimulatedPlant
 from resilient_hems.sim.record import (
     NO_PV_FORECAST,
@@ -195,9 +196,11 @@ def sensors_of(cfg: ScenarioConfig, plant: Plant) -> Plant:
 
 def forecaster_of(cfg: ScenarioConfig, exo: Exogenous) -> Forecaster:
     """The scenario's forecaster (``[forecast]``), behind its forecast faults when it has
-    any."""
+    any, and failing at its seeded steps (``[faults] forecaster_failure_rate``)."""
     forecaster: Forecaster = make_forecaster(cfg, exo)
-    return FaultyForecaster(forecaster, cfg.faults) if cfg.faults.active else forecaster
+    if cfg.faults.active:
+        forecaster = FaultyForecaster(forecaster, cfg.faults)
+    return failing_forecaster(forecaster, cfg.faults, exo.times)
 
 
 def run_closed_loop(
@@ -209,10 +212,13 @@ def run_closed_loop(
 ) -> pd.DataFrame:
     """Simulate ``exo.n_steps`` steps of the scenario with its forecaster (``[forecast]``)
     and estimator (``[estimator]``); the run's time series (its schema is checked where it
-    is consumed, :func:`resilient_hems.metrics.run_metrics`, once a run)."""
+    is consumed, :func:`resilient_hems.metrics.run_metrics`, once a run). The grid the house
+    expects (``[grid]``, ``forecast.grid``) is added outermost, after any fault."""
     step = cfg.simulation.step_s
     sink = FrameSink() if sink is None else sink
-    run_loop(sensors_of(cfg, SimulatedPlant.of(cfg, exo)), forecaster_of(cfg, exo),
+    forecaster = with_grid(forecaster_of(cfg, exo), exo.grid, cfg.controller.horizon_steps,
+                           step)
+    run_loop(sensors_of(cfg, SimulatedPlant.of(cfg, exo)), forecaster,
              make_estimator(cfg), controller,
              SimClock(exo.times[:exo.n_steps], step), sink, progress, cfg.supervisor)
     return sink.frame()

@@ -36,6 +36,24 @@ Three choices the paper leaves open are made here and documented in REPRODUCTION
   what the battery can deliver would not have run the compressor alone (so a fridge shed
   in a shortfall had none). A controller that keeps the fridge idle with that energy
   there has chosen to; the fridge had power to hand.
+
+The grid (``[grid]``, ``exogenous.GridTimeline``): while it is up it can supply up to
+``import_limit_w`` a step at the DC bus, like the PV (the loads still pass the inverter):
+the supply is PV plus that. The loads take it first, PV before the grid; the battery
+charges from what is left at its charge limit (as commanded), so the grid imports only
+what the loads and the charge need beyond the PV (``StepResult.grid_import_wh``); a deficit
+still falls to the battery. Per step::
+
+    pv_used + grid_import + discharge = house_load + charge,   pv_used + pv_spilled = pv
+
+The house's observation says whether the grid is up (``Observation.grid``). With the grid
+down (every step of a run without ``[grid] outage_start``) the grid adds exactly nothing,
+and every number is what it was before the grid existed here.
+
+The always-on load (``[loads] always_on_w``: the controller's host, the router) is on the
+AC bus and no command switches it: the plant serves it whenever the bus is up, and it is
+the last load shed (after the secondary circuit and the fridge, under ``shed_secondary``;
+a brown-out drops the whole bus, it too). ``house_load_wh`` includes it.
 """
 
 from __future__ import annotations
@@ -74,6 +92,7 @@ class PlantParams:
     t_low_c: float  # the fridge's own thermostat: off at or below [degC]
     t_high_c: float  # on at or above [degC]
     step_s: float
+    always_on_wh: float = 0.0  # the always-on AC load's energy a step (``[loads]``) [Wh]
 
 
 def plant_params(cfg: ScenarioConfig) -> PlantParams:
@@ -87,6 +106,7 @@ def plant_params(cfg: ScenarioConfig) -> PlantParams:
         t_low_c=cfg.fridge.t_low_c,
         t_high_c=cfg.fridge.t_high_c,
         step_s=step,
+        always_on_wh=cfg.loads.always_on_w * step / 3600.0,
     )
 
 
@@ -101,11 +121,13 @@ class StepResult:
     shortfall: int  # the commanded loads could not all be supplied
     # the fridge could have had power: the AC bus up and the energy for it alone there
     fridge_power_available: int
-    house_load_wh: float  # DC energy drawn by the inverter, (E_fr + E_s)/eta_inv
+    house_load_wh: float  # DC energy drawn by the inverter, (E_fr + E_s + E_ao)/eta_inv
     pv_used_wh: float
     pv_spilled_wh: float
     charge_wh: float
     discharge_wh: float
+    grid_import_wh: float = 0.0  # energy drawn from the grid (0 while it is down)
+    always_on_wh: float = 0.0  # AC energy served to the always-on load
 
 
 @dataclass(frozen=True)
@@ -154,7 +176,8 @@ FULL_TOL_WH = 1e-6
 
 class SimulatedPlant:
     """The plant model driven by the exogenous truth; its sensors read the true state, its
-    thermometer the house's indoor air, its PV meter the PV potential; the grid is down.
+    thermometer the house's indoor air, its PV meter the PV potential; the grid as the
+    scenario's timeline says (``exo.grid``).
 
     :meth:`apply` is :meth:`send` (the house takes the command) then :meth:`run_step`
     (the step passes under what the house holds): a simulation's time moves as the loop
@@ -169,6 +192,10 @@ class SimulatedPlant:
         self._served: Served | None = None
         self._held: Command | None = None  # the last command received (None: none yet)
         self._to_w = 3600.0 / params.step_s  # Wh per step -> W
+        self.grid_wh = exo.grid.supply_wh(exo.times)  # what the grid can supply a step
+        # the steps' starts as UTC nanoseconds: a Timestamp boxed out of the index at every
+        # call was about 4 % of an MPC week's loop
+        self._starts_ns = exo.times.as_unit("ns").asi8
 
     @classmethod
     def of(cls, cfg: ScenarioConfig, exo: Exogenous) -> SimulatedPlant:
@@ -178,7 +205,7 @@ class SimulatedPlant:
 
     def _step(self, now: pd.Timestamp) -> int:
         k = self._k
-        if k >= len(self.exo.times) or self.exo.times[k] != now:
+        if k >= len(self._starts_ns) or self._starts_ns[k] != now.value:
             k = int(self.exo.times.get_loc(now))
         return k
 
@@ -186,7 +213,8 @@ class SimulatedPlant:
         k, exo = self._step(now), self.exo
         pv_last = exo.pv_wh[k - 1] if k else float("nan")
         return Observation(time=now, t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh,
-                           pv_last_wh=pv_last, served=self._served, grid=GridStatus.DOWN,
+                           pv_last_wh=pv_last, served=self._served,
+                           grid=GridStatus.UP if self.grid_wh[k] > 0 else GridStatus.DOWN,
                            t_house_c=float(exo.t_house_c[k]),
                            pv_w=float(pv_last) * self._to_w)
 
@@ -208,7 +236,7 @@ class SimulatedPlant:
         if cmd is None or (cmd.expires_at is not None and now >= cmd.expires_at):
             cmd, own = self.own_rule(), 1
         res = plant_step(self.t_fr_c, self.e_bat_wh, cmd, exo.pv_wh[k], exo.t_house_c[k],
-                         exo.secondary_wh[k], p, self.door_gain_c[k])
+                         exo.secondary_wh[k], p, self.door_gain_c[k], self.grid_wh[k])
         done = PlantStep(t_fr_c=self.t_fr_c, e_bat_wh=self.e_bat_wh, t_house_c=exo.t_house_c[k],
                          pv_potential_wh=exo.pv_wh[k], secondary_demand_wh=exo.secondary_wh[k],
                          fridge_energy_wh=res.fridge_on * p.fridge.energy_on_wh, result=res,
@@ -230,7 +258,8 @@ class SimulatedPlant:
 
 
 def _served(cmd: Command, secondary_wh: float, p: PlantParams) -> tuple[int, int, float]:
-    load = (cmd.u_fr * p.fridge.energy_on_wh + cmd.u_s * secondary_wh) / p.eta_inverter
+    load = (cmd.u_fr * p.fridge.energy_on_wh + cmd.u_s * secondary_wh
+            + p.always_on_wh) / p.eta_inverter
     return cmd.u_fr, cmd.u_s, load
 
 
@@ -243,34 +272,47 @@ def plant_step(
     secondary_wh: float,
     p: PlantParams,
     door_gain_c: float = 0.0,
+    grid_wh: float = 0.0,
 ) -> StepResult:
-    """Advance the plant one step under ``cmd`` with PV potential ``pv_wh``; the door's
-    openings add ``door_gain_c`` to the fridge at the step's end."""
+    """Advance the plant one step under ``cmd`` with PV potential ``pv_wh`` and
+    ``grid_wh`` the grid can supply (0: down); the door's openings add ``door_gain_c`` to
+    the fridge at the step's end."""
     b = p.battery
-    available = pv_wh + discharge_wh(
+    supply = pv_wh + grid_wh  # with the grid down, exactly pv_wh
+    available = supply + discharge_wh(
         float("inf"), e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge
     )
     fr, s, load = _served(cmd, secondary_wh, p)
     short = int(load > available + 1e-9)
     bus_down = short and p.shortfall is Shortfall.BROWNOUT
-    fridge_alone_wh = p.fridge.energy_on_wh / p.eta_inverter
+    # the always-on load takes its share before the compressor can run
+    fridge_alone_wh = (p.fridge.energy_on_wh + p.always_on_wh) / p.eta_inverter
     could_run = int(not bus_down and fridge_alone_wh <= available + 1e-9)
+    always_on = p.always_on_wh
     if short:
         keep_fridge = p.shortfall is Shortfall.SHED_SECONDARY
         fr, s, load = _served(Command(u_fr=cmd.u_fr * keep_fridge, u_s=0), secondary_wh, p)
         if load > available + 1e-9:
-            fr, load = 0, 0.0
-    if pv_wh >= load:
+            fr, load = 0, p.always_on_wh / p.eta_inverter
+        if bus_down or load > available + 1e-9:
+            load, always_on = 0.0, 0.0
+    if supply >= load:
         # a brown-out leaves the charge controller working: PV still charges at normal rate
         charging = cmd.charge or short
         rate = max(cmd.rate, 1.0)
-        c = charge_wh(pv_wh - load, e_bat_wh, b.e_hi_wh, rate * b.charge_limit_wh, b.eta_charge)
+        c = charge_wh(supply - load, e_bat_wh, b.e_hi_wh, rate * b.charge_limit_wh,
+                      b.eta_charge)
         c *= charging
         d = 0.0
-        pv_used = load + c
+        # PV first, the grid for the rest: a step that imports uses all its PV (the grid
+        # down imports exactly nothing, and pv_used is what it always was)
+        grid = min(grid_wh, max(load + c - pv_wh, 0.0))
+        pv_used = pv_wh if grid > 0 else load + c
     else:
         c = 0.0
-        d = discharge_wh(load - pv_wh, e_bat_wh, b.e_lo_wh, b.discharge_limit_wh, b.eta_discharge)
+        grid = grid_wh
+        d = discharge_wh(load - pv_wh - grid_wh, e_bat_wh, b.e_lo_wh, b.discharge_limit_wh,
+                         b.eta_discharge)
         pv_used = pv_wh
     return StepResult(
         t_fr_c=float(next_temperature_c(t_fr_c, fr, t_house_c, p.fridge)) + door_gain_c,
@@ -284,4 +326,6 @@ def plant_step(
         pv_spilled_wh=pv_wh - pv_used,
         charge_wh=c,
         discharge_wh=d,
+        grid_import_wh=grid,
+        always_on_wh=always_on,
     )

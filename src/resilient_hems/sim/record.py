@@ -9,8 +9,10 @@ given, ``cmd_*`` what it commanded, ``plant_*`` what the plant did, ``*_next_*``
 at the step's end, ``est_*`` the estimator's state (mean and standard deviation) the
 controller planned from, ``forecast_pv_*h_wh`` the forecaster's PV, as it said it before
 any repair, for the step ending 1, 6 and 24 h after the step's start (NaN where the
-forecast did not reach or had a hole), and ``step_error`` what made the step take the
-safe default when its forecast, estimate or decision raised or passed its deadline.
+forecast did not reach or had a hole), ``step_error`` what made the step take the
+safe default when its forecast, estimate or decision raised or passed its deadline, and
+``grid_import_wh`` and ``always_on_served_wh`` the energy drawn from the grid and served to
+the always-on load (columns added after the others, so the older ones keep their places).
 
 The columns of :data:`SIM_ONLY` are the simulator's truth (``sim.plant.PlantStep``, which
 the simulated house's receipt carries for this record alone): no house knows them at the
@@ -82,6 +84,10 @@ class Col(StrEnum):
     # "": the step's forecast, estimate and decision ran in time; else the part that failed
     # and why ("forecast: ValueError: ...", "deadline: ..."), and the step took the safe default
     STEP_ERROR = "step_error"
+    # energy drawn from the grid in the step (0 while it is down; sim/plant.py) [Wh]
+    GRID_IMPORT_WH = "grid_import_wh"
+    # AC energy served to the always-on load ([loads] always_on_w) [Wh]
+    ALWAYS_ON_SERVED_WH = "always_on_served_wh"
 
 
 _INT = {Col.CMD_U_FR, Col.CMD_U_S, Col.CMD_CHARGE, Col.CMD_DISCHARGE, Col.PLANT_FRIDGE_ON,
@@ -107,7 +113,8 @@ SIM_ONLY = (Col.T_FR_C, Col.E_BAT_WH, Col.T_HOUSE_C, Col.PV_POTENTIAL_WH,
             Col.PLANT_SHORTFALL, Col.PLANT_FRIDGE_POWER_AVAILABLE, Col.PLANT_HOUSE_LOAD_WH,
             Col.PLANT_PV_USED_WH, Col.PLANT_PV_SPILLED_WH, Col.PLANT_CHARGE_WH,
             Col.PLANT_DISCHARGE_WH, Col.T_FR_NEXT_C, Col.E_BAT_NEXT_WH, Col.SECONDARY_SERVED_WH,
-            Col.FRIDGE_ENERGY_WH, Col.PLANT_OWN_RULE)
+            Col.FRIDGE_ENERGY_WH, Col.PLANT_OWN_RULE, Col.GRID_IMPORT_WH,
+            Col.ALWAYS_ON_SERVED_WH)
 """The simulation-only columns: the simulator's truth of the step (module docstring)."""
 
 UNKNOWN_FLAG = -1
@@ -120,7 +127,8 @@ NO_TRUTH = PlantStep(
     result=StepResult(t_fr_c=_NAN, e_bat_wh=_NAN, fridge_on=UNKNOWN_FLAG,
                       secondary_on=UNKNOWN_FLAG, shortfall=UNKNOWN_FLAG,
                       fridge_power_available=UNKNOWN_FLAG, house_load_wh=_NAN,
-                      pv_used_wh=_NAN, pv_spilled_wh=_NAN, charge_wh=_NAN, discharge_wh=_NAN),
+                      pv_used_wh=_NAN, pv_spilled_wh=_NAN, charge_wh=_NAN, discharge_wh=_NAN,
+                      grid_import_wh=_NAN, always_on_wh=_NAN),
     command=Command(u_fr=UNKNOWN_FLAG, u_s=UNKNOWN_FLAG), own_rule=UNKNOWN_FLAG)
 """The simulation-only values of a step whose plant has no simulator's truth."""
 
@@ -162,7 +170,7 @@ def step_record(obs: Observation | None, estimate: StateEstimate,
         res.pv_spilled_wh, res.charge_wh, res.discharge_wh, res.t_fr_c, res.e_bat_wh,
         res.secondary_on * step.secondary_demand_wh, step.fridge_energy_wh,
         estimate.t_fr_c, estimate.t_fr_sd_c, estimate.e_bat_wh, estimate.e_bat_sd_wh,
-        *pv_forecast, step.own_rule, error,
+        *pv_forecast, step.own_rule, error, res.grid_import_wh, res.always_on_wh,
     )
 
 

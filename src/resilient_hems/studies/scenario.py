@@ -266,7 +266,8 @@ def run_scenario(
     ts = run_closed_loop(cfg, make_controller(scenario.run), exo, progress, sink)
     sim = cfg.simulation
     return RunResult(ts, run_metrics(ts, sim.step_s, cfg.fridge.t_low_c, cfg.fridge.t_high_c,
-                                     food=cfg.food_safety.rules()),
+                                     food=cfg.food_safety.rules(),
+                                     always_on_w=cfg.loads.always_on_w),
                      scenario.provenance())
 
 

@@ -12,6 +12,18 @@ Every solve runs under a wall-clock deadline (``solve_deadline_s``, from
 solve that has not returned by then is abandoned for that step, which falls back along the
 same chain with status ``time_limit`` and a detail saying the deadline passed. See
 :class:`DeadlineSolve` for how, and for what an abandoned solve still costs.
+
+What the horizon's problem calls the PV of a step (``HorizonInputs.pv_wh``, the energy at
+the battery's bus before the loads) is here the step's *net available energy*: the PV
+forecast, plus the grid the forecast expects in the step (``Forecast.grid_wh``: a storm
+watch's steps before the outage), minus the always-on load's DC share (``always_on_wh /
+eta_inverter``: the plant serves it first, so the plan must never count on its energy).
+The grid is a supply like the PV at the bus (``sim.plant``), so the model needs nothing
+else: a surplus charges the battery at the chosen rate, a deficit draws on it. At night
+with an always-on load the net is below zero with every load off, a deficit the battery
+carries like any other (the DP's actions, ``dp.grid.action_table``, and the model's
+replay take a negative net as a draw; the MILP fixes its PV column to it). A plan is
+checked against the same net energy it was made for.
 """
 
 from __future__ import annotations
@@ -199,6 +211,7 @@ class MPCController:
     last_plan: Plan | None = None
     plan_age: int = 0
     solve_deadline_s: float | None = DEFAULT_SOLVE_DEADLINE_S
+    always_on_wh: float = 0.0  # the always-on AC load a step, reserved [Wh]
     _guarded: DeadlineSolve | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -211,13 +224,13 @@ class MPCController:
         return self._guarded
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
-        n = self.model.n
+        n = self.model.lookahead_steps  # the horizon's steps (its stages: model.n)
         if len(forecast) < n:
             raise ValueError(f"forecast has {len(forecast)} steps; the horizon needs {n}")
         inp = HorizonInputs(
             t_fr0_c=obs.t_fr_c,
             e_bat0_wh=obs.e_bat_wh,
-            pv_wh=forecast.pv_wh[:n],
+            pv_wh=self.net_available_wh(forecast),
             t_house_c=forecast.t_house_c[:n],
             secondary_wh=forecast.secondary_wh[:n],
         )
@@ -243,6 +256,17 @@ class MPCController:
         if shifted is not None:
             return Decision(command=shifted, source=DecisionSource.PREVIOUS_PLAN, **common)
         return Decision(command=fallback.command, source=DecisionSource.FALLBACK, **common)
+
+    def net_available_wh(self, forecast: Forecast) -> np.ndarray:
+        """The horizon's net available energy per step (module docstring) [Wh]: the PV
+        forecast itself when there is no grid and no always-on load (the paper's case)."""
+        n = self.model.lookahead_steps
+        net = forecast.pv_wh[:n]
+        if forecast.grid_wh is not None:
+            net = net + forecast.grid_wh[:n]
+        if self.always_on_wh:
+            net = net - self.always_on_wh / self.model.eta_inverter
+        return net
 
     def _shifted_previous(self, inp: HorizonInputs) -> Command | None:
         plan, age = self.last_plan, self.plan_age

@@ -183,10 +183,15 @@ class MILPSolver:
     def _update(self, inp: HorizonInputs) -> None:
         m, h, n = self.model, self.highs, self.model.n
         upper = self._upper.copy()
-        upper[PV::N_COLS] = np.maximum(inp.pv_wh, 0.0)
+        # g in [0, G] for PV that may be spilt; a net available energy below zero (an
+        # always-on load at night, controller.MPCController.net_available_wh) is a draw
+        # that cannot be spilt: g = G exactly
+        upper[PV::N_COLS] = inp.pv_wh
+        lower = self._lower.copy()
+        lower[PV::N_COLS] = np.minimum(inp.pv_wh, 0.0)
         upper[U_S::N_COLS] = (inp.secondary_wh > 0).astype(float)
         idx = np.arange(n * N_COLS, dtype=np.int32)
-        h.changeColsBounds(n * N_COLS, idx, self._lower, upper)
+        h.changeColsBounds(n * N_COLS, idx, lower, upper)
         lo, hi = self._row_lo.copy(), self._row_hi.copy()
         fridge_rhs = m.fridge.d * inp.t_house_c
         fridge_rhs[0] += m.fridge.a * inp.t_fr0_c
