@@ -201,9 +201,9 @@ def _leave_free(disk: Path, room: int) -> Path:
 
 def test_reproduce_on_a_really_full_disk_stops_in_one_line_and_resumes(small_disk, one_day):
     out = small_disk / "rep"
-    # room for the header, the inputs and the first run (about 64 KiB in 4 KiB pages), not
-    # for the second run's series
-    ballast = _leave_free(small_disk, 80 << 10)
+    # room for the header, the inputs and the first run (config 16, inputs 20, its series
+    # 32 and metrics 16 KiB in 4 KiB pages: 84 KiB), not for the second run's series (32)
+    ballast = _leave_free(small_disk, 100 << 10)
     res = _reproduce(one_day, out)
     line = _assert_one_line(res, "No space left on device", "rerun the same command")
     assert f"cannot write {out}" in line
