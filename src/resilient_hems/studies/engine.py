@@ -44,7 +44,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import select
 import signal
 import socket
 import subprocess
@@ -341,16 +340,16 @@ def _spawned_children() -> set[int]:
 
 _WITNESS = """
 import os, signal
-parent = os.getppid()
 signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 os.write(1, b"r")
-while os.getppid() == parent:
-    if signal.sigtimedwait({signal.SIGINT}, 0.1):
-        os.write(1, b"i")
-        break
+os.read(0, 1)
+os.write(1, b"i" if signal.sigtimedwait({signal.SIGINT}, 0) else b"n")
 """
-"""The witness: SIGINT blocked and waited for, never handled, so it cannot die of one; it
-ends within 0.1 s of its parent (killed or not)."""
+"""The witness: SIGINT blocked, never handled, so it cannot die of one, and one sent to the
+group stays pending in it; asked (a byte on its stdin, or the EOF of its parent's end), it
+answers whether one is pending and ends. Asked rather than telling: a SIGINT is pending in
+it from the instant it is sent, while a witness that reported by itself could still be
+waiting for a CPU when its parent looked (a Ctrl-C lost so in CI, under load)."""
 
 
 @contextmanager
@@ -360,20 +359,29 @@ def _sigint_witness() -> Iterator[Callable[[], bool]]:
     come?". Why a process: this one's threads (numpy's, pyarrow's, rich's) would take an
     ignored SIGINT even were it blocked here, and an ignored signal is discarded."""
     proc = subprocess.Popen([sys.executable, "-S", "-I", "-c", _WITNESS],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL)
-    assert proc.stdout is not None
+    assert proc.stdin is not None and proc.stdout is not None
     try:
         armed = proc.stdout.read(1) == b"r"  # else it died: as without a witness
 
         def witnessed() -> bool:
-            return armed and bool(select.select([proc.stdout], [], [], 0)[0]) and (
-                proc.stdout.read(1) == b"i")
+            """Whether a SIGINT came to the group since the witness was armed; call it
+            once, after this process handles SIGINT again."""
+            if not armed:
+                return False
+            try:
+                proc.stdin.write(b"?")
+                proc.stdin.flush()
+            except OSError:  # it died: as without a witness
+                return False
+            return proc.stdout.read(1) == b"i"
 
         yield witnessed
     finally:
         proc.kill()
         proc.wait()
+        proc.stdin.close()
         proc.stdout.close()
 
 
