@@ -36,7 +36,7 @@ from resilient_hems.cli.common import (
     user_errors,
 )
 from resilient_hems.cli.resilience import interruptible, run_study, said_done
-from resilient_hems.config import load_config
+from resilient_hems.config import ScenarioConfig, load_config
 from resilient_hems.report.tables import share_cell, spread_cell
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -45,6 +45,16 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 
 def _num(x: float | None, fmt: str = ".2f") -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+def _note_set_by_study(base: ScenarioConfig, section: str, fields: set[str], per: str
+                       ) -> None:
+    """Say which of ``section``'s ``fields`` the user's configuration sets although the
+    study sets them itself for each ``per`` (task, run)."""
+    given = sorted(getattr(base, section).model_fields_set & fields)
+    if given:
+        note(f"the study sets {section}.{f', {section}.'.join(given)} itself, for each "
+             f"{per}; the configuration's values of them are not used")
 
 
 def print_forecast_error(summary: dict[str, Any]) -> None:
@@ -110,11 +120,8 @@ def forecast_error(
         names = controller_names(controllers)
         base = load_config(config)
         note_overrides(base, names)
-        given = sorted(base.forecast.model_fields_set & {"kind", "persistence",
-                                                          "pv_error_pct", "seed"})
-        if given:
-            note(f"the study sets forecast.{', forecast.'.join(given)} itself, for each "
-                 "task; the configuration's values of them are not used")
+        _note_set_by_study(base, "forecast", {"kind", "persistence", "pv_error_pct", "seed"},
+                           "task")
         try:
             spec = (ForecastErrorSpec.quick(base, names) if quick else
                     ForecastErrorSpec(base, controllers=names, year_every_days=every_days
@@ -218,10 +225,7 @@ def warning(
         names = controller_names(controllers)
         base = load_config(config)
         note_overrides(base, names)
-        given = sorted(base.grid.model_fields_set & {"outage_start", "warning_h"})
-        if given:
-            note(f"the study sets grid.{', grid.'.join(given)} itself, for each run; the "
-                 "configuration's values of them are not used")
+        _note_set_by_study(base, "grid", {"outage_start", "warning_h"}, "run")
         try:
             spec = (WarningSpec.quick(base, names) if quick else
                     WarningSpec(base, controllers=names))
