@@ -1,7 +1,8 @@
 """Issue 21, "Longer look-ahead": the MPC closed loop on the winter weekly windows of the
 bundled year (the starts of ``hems resilience --every-days 7`` in November to February)
-for sizes A and B, with the horizon as configured per case (24, 48, 72 h; the 24-h fine
-horizon with an hourly tail to 72 h), perfect forecasts (the default forecaster).
+for sizes A and B, with the horizon as configured per case (24, 48, 72 h), perfect
+forecasts (the default forecaster). The 24-h fine horizon with an hourly tail to 48 or
+72 h was measured too (REPRODUCTION.md, "A longer look-ahead", at f5675e0) and removed.
 
 Each task is built as ``hems resilience`` builds it (``studies.resilience.make_tasks`` on
 the case's configuration) and run by its ``run_window``; one JSON line per (case, size,
@@ -11,7 +12,7 @@ Resumable: a line already in ``--out`` is not run again. ``--shard i/k`` runs ev
 task from the i-th (several processes on one file append whole lines).
 
     nice -n 19 python benchmarks/longer_lookahead.py --out /tmp/h4_rows.jsonl \
-        --cases h24,h48,h72,tail72 --sizes A,B --shard 0/2
+        --cases h24,h48,h72 --sizes A,B --shard 0/2
     python benchmarks/longer_lookahead.py --summary /tmp/h4_rows.jsonl   # the tables
 """
 
@@ -43,8 +44,6 @@ CASES = {
     "h24": {"horizon_steps": 144},
     "h48": {"horizon_steps": 288},
     "h72": {"horizon_steps": 432},
-    "tail48": {"horizon_steps": 288, "tail_from_step": 144, "tail_stage_steps": 6},
-    "tail72": {"horizon_steps": 432, "tail_from_step": 144, "tail_stage_steps": 6},
 }
 UNSCALED = {"h72_zeta100": {"horizon_steps": 432}}
 """Cases run with PRIORITY's zeta as it is at 24 h (problem.horizon_weights bypassed): what
@@ -80,8 +79,8 @@ def _unscaled(name: str, n_steps: int) -> problem.Weights:
     return problem.WEIGHTS[name]
 
 
-LABEL = {"h24": "24 h", "h48": "48 h", "h72": "72 h", "tail48": "24 h + hourly to 48 h",
-         "tail72": "24 h + hourly to 72 h", "h72_zeta100": "72 h, zeta 100 (not scaled)"}
+LABEL = {"h24": "24 h", "h48": "48 h", "h72": "72 h",
+         "h72_zeta100": "72 h, zeta 100 (not scaled)"}
 
 
 def summary(path: Path) -> None:

@@ -356,41 +356,6 @@ class ControllerConfig(Section):
         description="the baseline charges from PV while it sheds every load (the paper's "
         "rule as printed); false: no charging in those steps",
     )
-    # A coarse multi-day tail (REPRODUCTION.md, "Longer look-ahead"): horizon_steps stays the
-    # look-ahead in simulation steps (the forecast's length); from tail_from_step on the DP
-    # plans it in stages of tail_stage_steps steps, each with one decision.
-    tail_from_step: int = num(
-        0, 0, 2000,
-        "dp: the first step of the horizon planned in coarse stages of tail_stage_steps "
-        "steps (e.g. 144, with horizon_steps 432 and tail_stage_steps 6: 24 h at the step, "
-        "hourly stages to 72 h); 0 = no tail, every stage one step [steps]",
-    )
-    tail_stage_steps: int = num(
-        1, 1, 144, "dp: simulation steps per stage of the coarse tail [steps]")
-
-    @model_validator(mode="after")
-    def _tail_fits(self) -> Self:
-        if self.tail_from_step == 0:
-            if self.tail_stage_steps != 1:
-                raise related_error("tail_stage_steps", self.tail_stage_steps,
-                                    "needs tail_from_step > 0 (0: no tail)")
-            return self
-        if self.tail_from_step < 6:
-            raise related_error("tail_from_step", self.tail_from_step,
-                                "must be 0 or at least 6 (the MPC follows its previous plan "
-                                "for up to 6 steps, which must be steps, not tail stages)")
-        if self.tail_from_step >= self.horizon_steps:
-            raise related_error("tail_from_step", self.tail_from_step,
-                                f"must be below horizon_steps ({self.horizon_steps})")
-        rest = self.horizon_steps - self.tail_from_step
-        if rest % self.tail_stage_steps:
-            raise related_error("tail_stage_steps", self.tail_stage_steps,
-                                f"must divide horizon_steps - tail_from_step ({rest})")
-        if self.solver != "dp":
-            raise related_error("tail_from_step", self.tail_from_step,
-                                f"needs solver = \"dp\" (the coarse tail runs on the DP's "
-                                f"compiled kernels), not {self.solver!r}")
-        return self
 
 
 class SimulationConfig(Section):

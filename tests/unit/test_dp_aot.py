@@ -120,25 +120,6 @@ def test_c_kernels_compute_the_jits_numbers_bit_for_bit(problem, dtype) -> None:
     assert all(e["jit_calls"] == 0 for e in c.report()["entry_points"].values())
 
 
-def test_a_coarse_tail_is_the_same_in_c_and_in_the_jit() -> None:
-    """The tail's per-stage parameters and compressor levels (issue 21): every call's
-    outputs equal, both value types, and so are the plans."""
-    cfg = ScenarioConfig().updated(controller={"horizon_steps": 432, "tail_from_step": 144,
-                                               "tail_stage_steps": 6})
-    model = controller_model(cfg)
-    exo = build_exogenous(cfg.updated(simulation={"days": 1.0}))
-    inputs = HorizonInputs(3.0, 1600.0, exo.pv_wh[:432], exo.t_house_c[:432],
-                           exo.secondary_wh[:432])
-    for dtype in ("float32", "float64"):
-        grid = DPGrid(dtype=dtype)  # type: ignore[arg-type]
-        with kernels(Tee()):
-            a = solve_dp(model, inputs, grid)
-            refine_plan(model, inputs, a)
-        with kernels(_jit()):
-            b = solve_dp(model, inputs, grid)
-        _assert_same(a, b)
-
-
 def test_every_entry_point_and_value_type_is_compared() -> None:
     exo = build_exogenous(ScenarioConfig().updated(simulation={"days": 2.0}))
     n = MODEL.n
@@ -339,16 +320,13 @@ def test_a_c_module_that_does_not_match_its_source_or_grid_is_not_used(monkeypat
     changed under a built module: the JIT runs (with the warning), not stale C."""
     c = importlib.import_module(KERNEL_SPEC.c_module)
     assert passes._c_module_fits(c) is None
-    good = {k: getattr(c, k) for k in ("SOURCE_SHA256", "PAR_INDEX", "CONSTANTS",
-                                       "SPAR_INDEX")}
+    good = {k: getattr(c, k) for k in ("SOURCE_SHA256", "PAR_INDEX", "CONSTANTS")}
     cases = [({"SOURCE_SHA256": "0" * 64}, "was built from another version of _ckernels.c"),
              ({"PAR_INDEX": {**good["PAR_INDEX"], "E_LO": 1, "E_HI": 0}},
               "indexes model_params otherwise than grid.py"),
              ({"CONSTANTS": {**good["CONSTANTS"], "BIG": 1e29}},
               "has other constants than grid.py"),
-             ({"CONSTANTS": {}}, "has other constants than grid.py"),
-             ({"SPAR_INDEX": {**good["SPAR_INDEX"], "S_UNIT": 1, "S_W_BAT": 0}},
-              "indexes stage_params otherwise than grid.py")]
+             ({"CONSTANTS": {}}, "has other constants than grid.py")]
     for change, why in cases:
         assert (passes._c_module_fits(SimpleNamespace(**{**good, **change})) or "").startswith(why)
     stale = dataclasses.replace(

@@ -26,14 +26,7 @@ from resilient_hems.control.mpc.dp import (
     warm_up_kernels,
 )
 from resilient_hems.control.mpc.dp import kernels as kern
-from resilient_hems.control.mpc.dp.grid import (
-    TOL_E,
-    TOL_G,
-    ActionTable,
-    action_table,
-    model_params,
-    stage_params,
-)
+from resilient_hems.control.mpc.dp.grid import TOL_E, TOL_G, ActionTable, action_table, model_params
 from resilient_hems.control.mpc.dp.passes import simulate_compiled, stages
 from resilient_hems.control.mpc.problem import (
     ControllerModel,
@@ -62,20 +55,17 @@ def test_kernel_steps_are_the_models_steps(paper: bool) -> None:
     cfg = ScenarioConfig().updated(controller={"controller_model": "paper"}) if paper else None
     model = MODEL if cfg is None else controller_model(cfg)
     b, par = model.battery, model_params(model)
-    sp = stage_params(model)  # without a tail, one step a stage: the model's own numbers
     rng = np.random.default_rng(7)
     for _ in range(2000):
         e = float(rng.uniform(b.e_lo_wh, b.e_hi_wh))
         if rng.random() < 0.3:
             e = b.e_hi_wh - float(rng.uniform(0.0, 50.0))
         net, cap = float(rng.uniform(-400.0, 400.0)), float(rng.uniform(50.0, 300.0))
-        k = int(rng.integers(model.n))
-        e_next, _, short = kern.successor_s(e, net, cap, 0.0, 0, sp[k], par)
+        e_next, _, short = kern.successor(e, net, cap, 0.0, 0, 0, model.n, par)
         assert e_next == bus_step_wh(e, net, cap, b)[0]
         assert short == max(b.e_lo_wh - TOL_E - e_next, 0.0) if net < 0 else short == 0.0
         t, th, u = float(rng.uniform(-5, 15)), float(rng.uniform(15, 40)), int(rng.integers(2))
-        assert kern.next_temperature_s(t, u, th, sp[k]) == next_temperature_c(t, u, th,
-                                                                              model.fridge)
+        assert kern.next_temperature(t, u, th, par) == next_temperature_c(t, u, th, model.fridge)
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])

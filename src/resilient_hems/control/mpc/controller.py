@@ -224,7 +224,7 @@ class MPCController:
         return self._guarded
 
     def decide(self, obs: Observation, forecast: Forecast) -> Decision:
-        n = self.model.lookahead_steps  # the horizon's steps (its stages: model.n)
+        n = self.model.n
         if len(forecast) < n:
             raise ValueError(f"forecast has {len(forecast)} steps; the horizon needs {n}")
         inp = HorizonInputs(
@@ -260,7 +260,7 @@ class MPCController:
     def net_available_wh(self, forecast: Forecast) -> np.ndarray:
         """The horizon's net available energy per step (module docstring) [Wh]: the PV
         forecast itself when there is no grid and no always-on load (the paper's case)."""
-        n = self.model.lookahead_steps
+        n = self.model.n
         net = forecast.pv_wh[:n]
         if forecast.grid_wh is not None:
             net = net + forecast.grid_wh[:n]

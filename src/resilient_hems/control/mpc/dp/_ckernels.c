@@ -39,12 +39,6 @@ enum { E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, 
 static const char *const PAR_NAMES[N_PAR] = {
     "E_LO", "E_HI", "ETA_C", "ETA_D", "UNIT", "W_BAT", "W_GAM", "W_FAST", "W_SEC", "T_LO",
     "FR_A", "FR_B", "FR_D", "E_ON", "ETA_INV", "G_MIN", "G_MAX", "DIS_LIM"};
-/* grid.py's indices into stage_params (a row per stage) */
-enum { S_UNIT, S_W_BAT, S_W_GAM, S_W_FAST, S_W_SEC, S_FR_A, S_FR_B, S_FR_D, S_STEPS,
-       N_SPAR };
-static const char *const SPAR_NAMES[N_SPAR] = {
-    "S_UNIT", "S_W_BAT", "S_W_GAM", "S_W_FAST", "S_W_SEC", "S_FR_A", "S_FR_B", "S_FR_D",
-    "S_STEPS"};
 
 static inline double maxd(double a, double b) { return b > a ? b : a; }
 static inline double mind(double a, double b) { return b < a ? b : a; }
@@ -57,9 +51,8 @@ typedef struct {
     double e, cost, shortfall;
 } Succ;
 
-/* successor at a stage with its row sp of stage_params (kernels.successor_s) */
-static inline Succ successor_s(double e, double net, double cap, double cost, int64_t u_s,
-                               const double *sp, const double *par)
+static inline Succ successor(double e, double net, double cap, double cost, int64_t u_s,
+                             int64_t k, int64_t n, const double *par)
 {
     double eta_c = par[ETA_C], eta_d = par[ETA_D];
     Succ r;
@@ -68,9 +61,9 @@ static inline Succ successor_s(double e, double net, double cap, double cost, in
         double charge = maxd(mind(mind(net, headroom), cap), 0.0);
         r.e = e + eta_c * charge - 0.0 / eta_d;
         if (charge < mind(net, cap)) {
-            double gamma = charge / sp[S_UNIT];
-            cost = (sp[S_W_GAM] * gamma + sp[S_W_FAST] * maxd(gamma - 1.0, 0.0)
-                    - sp[S_W_SEC] * (double)u_s);
+            double gamma = charge / par[UNIT];
+            cost = (par[W_GAM] * gamma + par[W_FAST] * maxd(gamma - 1.0, 0.0)
+                    - par[W_SEC] * (double)(n - k) * (double)u_s);
         }
         r.cost = cost;
         r.shortfall = 0.0;
@@ -82,9 +75,9 @@ static inline Succ successor_s(double e, double net, double cap, double cost, in
     return r;
 }
 
-static inline double next_temperature_s(double t, int64_t lv, double t_house, const double *sp)
+static inline double next_temperature(double t, int64_t u, double t_house, const double *par)
 {
-    return sp[S_FR_A] * t + sp[S_FR_B] * ((double)lv / sp[S_STEPS]) + sp[S_FR_D] * t_house;
+    return par[FR_A] * t + par[FR_B] * (double)u + par[FR_D] * t_house;
 }
 
 static inline double lerp(double a, double b, double f)
@@ -152,9 +145,9 @@ static void reachable_rows(const int64_t *t_idx, int64_t n, int64_t s1, int64_t 
     for (int64_t k = 0; k < n; k++) {
         int64_t r0 = rows[2 * k], r1 = rows[2 * k + 1];
         int64_t lo_i = nt, hi_i = -1;
-        for (int64_t u = 0; u < s1; u++) {
-            int64_t fr = maxi(r0, first_ok[s1 * k + u]);
-            if (fr <= r1 && has_u[s1 * k + u]) {
+        for (int64_t u = 0; u < 2; u++) {
+            int64_t fr = maxi(r0, first_ok[2 * k + u]);
+            if (fr <= r1 && has_u[2 * k + u]) {
                 int64_t at = (k * s1 + u) * nt;
                 lo_i = mini(lo_i, t_idx[at + fr]);
                 hi_i = maxi(hi_i, t_idx[at + r1] + 1);
@@ -188,10 +181,11 @@ static int backward_1d(const int64_t *a_start, const int64_t *a_u, const int64_t
                        const double *a_delta, const double *a_cost, const int64_t *plan_u_fr,
                        const int64_t *lo, const int64_t *hi, int64_t n1, double he,
                        int64_t cells, const double *par, double snap, const int64_t *base,
-                       double *vals, const double *spar)
+                       double *vals)
 {
     int64_t n = n1 - 1;
     double e_lo = par[E_LO], e_hi = par[E_HI];
+    double w_bat = par[W_BAT], denom = par[ETA_C] * par[UNIT];
     int64_t width = hi[0] - lo[0];
     for (int64_t i = 1; i < n1; i++)
         width = maxi(width, hi[i] - lo[i]);
@@ -217,8 +211,6 @@ static int backward_1d(const int64_t *a_start, const int64_t *a_u, const int64_t
         double *best = vals + bk;
         for (int64_t j = 0; j < wk; j++)
             best[j] = BIG;
-        const double *sp = spar + k * N_SPAR;
-        double w_bat = sp[S_W_BAT], denom = par[ETA_C] * sp[S_UNIT];
         int top = hi[k + 1] == cells;
         int64_t n_used = 0;
         for (int64_t ai = a_start[k]; ai < a_start[k + 1]; ai++) {
@@ -246,11 +238,12 @@ static int backward_1d(const int64_t *a_start, const int64_t *a_u, const int64_t
             }
             if (sh.s > 0.0 && top) { /* clipped charges land on e_hi */
                 int64_t jc = maxi((int64_t)ceil((double)cells - sh.s - CLIP_EPS), lo[k]);
-                double tail = vn[cells - lo[k + 1]] - sp[S_W_SEC] * (double)a_us[ai];
+                double tail = vn[cells - lo[k + 1]]
+                              - par[W_SEC] * (double)(n - k) * (double)a_us[ai];
                 for (int64_t j = jc; j < hi[k] + 1; j++) {
                     double node = e_lo + he * (double)j;
                     double gc = (e_hi - node) / denom;
-                    double q = (sp[S_W_GAM] * gc + sp[S_W_FAST] * maxd(gc - 1.0, 0.0)
+                    double q = (par[W_GAM] * gc + par[W_FAST] * maxd(gc - 1.0, 0.0)
                                 - w_bat * (e_hi - node)) + tail;
                     double d = best[j - lo[k]];
                     best[j - lo[k]] = d < q ? d : q;
@@ -273,23 +266,21 @@ static int forward_1d(double e0, const int64_t *a_start, const int64_t *a_u, con
                       const npy_bool_ *a_fast, const double *a_net, const double *a_cap,
                       const double *a_cost, const int64_t *plan_u_fr, const int64_t *lo,
                       const int64_t *hi, int64_t n1, double he, const int64_t *base,
-                      const double *vals, const double *par, double *u_s, npy_bool_ *fast,
-                      const double *spar)
+                      const double *vals, const double *par, double *u_s, npy_bool_ *fast)
 {
     int64_t n = n1 - 1;
     double e_cur = e0;
     for (int64_t k = 0; k < n; k++) {
-        const double *sp = spar + k * N_SPAR;
         int64_t wn = hi[k + 1] - lo[k + 1] + 1;
         double best = BIG, e_next = e_cur;
         int64_t choice = -1;
         for (int64_t ai = a_start[k]; ai < a_start[k + 1]; ai++) {
             if (a_u[ai] != plan_u_fr[k])
                 continue;
-            Succ sc = successor_s(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], sp, par);
+            Succ sc = successor(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], k, n, par);
             if (sc.shortfall > 0.0)
                 continue;
-            double total = sc.cost - sp[S_W_BAT] * sc.e
+            double total = sc.cost - par[W_BAT] * sc.e
                            + interp_1d(vals, base[k + 1], wn, (sc.e - par[E_LO]) / he
                                        - (double)lo[k + 1]);
             if (total < best) {
@@ -409,30 +400,6 @@ static void *pairs(Args *a, PyObject *o, int kind, int writable)
     return p;
 }
 
-/* array() of shape (n, levels) as t_idx's first two dimensions (ts) */
-static void *levels(Args *a, PyObject *o, int kind, const Py_ssize_t *ts)
-{
-    Py_ssize_t *shape;
-    void *p = array(a, o, kind, 2, 0, &shape);
-    if (p != NULL && (ts == NULL || shape[0] != ts[0] || shape[1] != ts[1])) {
-        a->mismatch = 1;
-        return NULL;
-    }
-    return p;
-}
-
-/* stage_params: array() of shape (>= n, N_SPAR) */
-static const double *stage_rows(Args *a, PyObject *o, Py_ssize_t n)
-{
-    Py_ssize_t *shape;
-    const double *p = array(a, o, F64, 2, 0, &shape);
-    if (p != NULL && (shape[1] != N_SPAR || shape[0] < n)) {
-        a->mismatch = 1;
-        return NULL;
-    }
-    return p;
-}
-
 static double scalar_f64(Args *a, PyObject *o)
 {
     if (a->mismatch || !PyFloat_Check(o)) {
@@ -498,8 +465,8 @@ static PyObject *py_reachable_rows(PyObject *self, PyObject *const *args, Py_ssi
     Args a = {.held = 0, .mismatch = 0};
     Py_ssize_t *ts, *rs;
     const int64_t *t_idx = array(&a, args[0], I64, 3, 0, &ts);
-    const int64_t *first_ok = levels(&a, args[1], I64, ts);
-    const npy_bool_ *has_u = levels(&a, args[2], BOOL, ts);
+    const int64_t *first_ok = pairs(&a, args[1], I64, 0);
+    const npy_bool_ *has_u = pairs(&a, args[2], BOOL, 0);
     int64_t i0 = scalar_i64(&a, args[3]);
     if (a.mismatch)
         return not_matched(&a);
@@ -522,7 +489,7 @@ static PyObject *py_reachable_rows(PyObject *self, PyObject *const *args, Py_ssi
 static PyObject *py_backward_2d(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (!check_nargs(nargs, 22, "backward_2d"))
+    if (!check_nargs(nargs, 21, "backward_2d"))
         return NULL;
     Args a = {.held = 0, .mismatch = 0};
     int vt = value_type(args[19]);
@@ -530,9 +497,9 @@ static PyObject *py_backward_2d(PyObject *self, PyObject *const *args, Py_ssize_
         Py_RETURN_NOTIMPLEMENTED;
     Py_ssize_t *ts, *ss, *as, *ls, *gs;
     const int64_t *rows = pairs(&a, args[0], I64, 0);
+    const int64_t *first_ok = pairs(&a, args[1], I64, 0);
+    const npy_bool_ *has_u = pairs(&a, args[2], BOOL, 0);
     const int64_t *t_idx = array(&a, args[3], I64, 3, 0, &ts);
-    const int64_t *first_ok = levels(&a, args[1], I64, ts);
-    const npy_bool_ *has_u = levels(&a, args[2], BOOL, ts);
     Py_ssize_t *ws;
     const void *t_wt = array(&a, args[4], vt, 3, 0, &ws);
     if (t_wt != NULL && memcmp(ws, ts, 3 * sizeof(Py_ssize_t)) != 0)
@@ -553,7 +520,6 @@ static PyObject *py_backward_2d(PyObject *self, PyObject *const *args, Py_ssize_
     const int64_t *base = array(&a, args[18], I64, 1, 0, NULL);
     void *vals = array(&a, args[19], vt, 1, 1, NULL);
     void *g = array(&a, args[20], vt, 2, 1, &gs);
-    const double *spar = stage_rows(&a, args[21], a.mismatch ? 0 : ls[0] - 1);
     if (a.mismatch)
         return not_matched(&a);
     int rc;
@@ -561,11 +527,11 @@ static PyObject *py_backward_2d(PyObject *self, PyObject *const *args, Py_ssize_
     if (vt == F32)
         rc = backward_2d_f32(rows, first_ok, has_u, t_idx, t_wt, ts[1], ts[2], slack, ss[1],
                              offsets, a_start, a_u, a_us, as[0], a_delta, a_cost, he, m_e, lo,
-                             hi, ls[0], par, snap, base, vals, g, gs[1], spar);
+                             hi, ls[0], par, snap, base, vals, g, gs[1]);
     else
         rc = backward_2d_f64(rows, first_ok, has_u, t_idx, t_wt, ts[1], ts[2], slack, ss[1],
                              offsets, a_start, a_u, a_us, as[0], a_delta, a_cost, he, m_e, lo,
-                             hi, ls[0], par, snap, base, vals, g, gs[1], spar);
+                             hi, ls[0], par, snap, base, vals, g, gs[1]);
     Py_END_ALLOW_THREADS
     release(&a);
     if (rc < 0)
@@ -601,11 +567,11 @@ static PyObject *py_forward_2d(PyObject *self, PyObject *const *args, Py_ssize_t
     const double *a_cap = array(&a, args[15], F64, 1, 0, NULL);
     const double *a_cost = array(&a, args[16], F64, 1, 0, NULL);
     const double *idle_net = array(&a, args[17], F64, 1, 0, NULL);
-    const double *par = array(&a, args[18], F64, 1, 0, NULL);
-    double *u_fr = array(&a, args[19], F64, 1, 1, NULL);
-    double *u_s = array(&a, args[20], F64, 1, 1, NULL);
-    npy_bool_ *fast = array(&a, args[21], BOOL, 1, 1, NULL);
-    const double *spar = stage_rows(&a, args[22], a.mismatch ? 0 : ls[0] - 1);
+    double normal_cap = scalar_f64(&a, args[18]);
+    const double *par = array(&a, args[19], F64, 1, 0, NULL);
+    double *u_fr = array(&a, args[20], F64, 1, 1, NULL);
+    double *u_s = array(&a, args[21], F64, 1, 1, NULL);
+    npy_bool_ *fast = array(&a, args[22], BOOL, 1, 1, NULL);
     if (a.mismatch)
         return not_matched(&a);
     int feasible;
@@ -613,22 +579,20 @@ static PyObject *py_forward_2d(PyObject *self, PyObject *const *args, Py_ssize_t
     if (vt == F32)
         feasible = forward_2d_f32(t0, e0, t_house, tg, tgs[0], rows, lo, hi, ls[0], he, base,
                                   vals, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost,
-                                  idle_net, par, u_fr, u_s, fast, spar);
+                                  idle_net, normal_cap, par, u_fr, u_s, fast);
     else
         feasible = forward_2d_f64(t0, e0, t_house, tg, tgs[0], rows, lo, hi, ls[0], he, base,
                                   vals, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost,
-                                  idle_net, par, u_fr, u_s, fast, spar);
+                                  idle_net, normal_cap, par, u_fr, u_s, fast);
     Py_END_ALLOW_THREADS
     release(&a);
-    if (feasible < 0)
-        return PyErr_NoMemory();
     return PyBool_FromLong(feasible);
 }
 
 static PyObject *py_backward_1d(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (!check_nargs(nargs, 15, "backward_1d"))
+    if (!check_nargs(nargs, 14, "backward_1d"))
         return NULL;
     Args a = {.held = 0, .mismatch = 0};
     Py_ssize_t *ls;
@@ -646,13 +610,12 @@ static PyObject *py_backward_1d(PyObject *self, PyObject *const *args, Py_ssize_
     double snap = scalar_f64(&a, args[11]);
     const int64_t *base = array(&a, args[12], I64, 1, 0, NULL);
     double *vals = array(&a, args[13], F64, 1, 1, NULL);
-    const double *spar = stage_rows(&a, args[14], a.mismatch ? 0 : ls[0] - 1);
     if (a.mismatch)
         return not_matched(&a);
     int rc;
     Py_BEGIN_ALLOW_THREADS
     rc = backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, ls[0], he, cells,
-                     par, snap, base, vals, spar);
+                     par, snap, base, vals);
     Py_END_ALLOW_THREADS
     release(&a);
     if (rc < 0)
@@ -663,7 +626,7 @@ static PyObject *py_backward_1d(PyObject *self, PyObject *const *args, Py_ssize_
 static PyObject *py_forward_1d(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (!check_nargs(nargs, 18, "forward_1d"))
+    if (!check_nargs(nargs, 17, "forward_1d"))
         return NULL;
     Args a = {.held = 0, .mismatch = 0};
     Py_ssize_t *ls;
@@ -684,13 +647,12 @@ static PyObject *py_forward_1d(PyObject *self, PyObject *const *args, Py_ssize_t
     const double *par = array(&a, args[14], F64, 1, 0, NULL);
     double *u_s = array(&a, args[15], F64, 1, 1, NULL);
     npy_bool_ *fast = array(&a, args[16], BOOL, 1, 1, NULL);
-    const double *spar = stage_rows(&a, args[17], a.mismatch ? 0 : ls[0] - 1);
     if (a.mismatch)
         return not_matched(&a);
     int rc;
     Py_BEGIN_ALLOW_THREADS
     rc = forward_1d(e0, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost, plan_u_fr, lo, hi,
-                    ls[0], he, base, vals, par, u_s, fast, spar);
+                    ls[0], he, base, vals, par, u_s, fast);
     Py_END_ALLOW_THREADS
     release(&a);
     return PyBool_FromLong(rc);
@@ -780,22 +742,6 @@ PyMODINIT_FUNC PyInit__ckernels(void)
     if (PyModule_AddObject(m, "PAR_INDEX", par) < 0)
         goto fail;
     par = NULL;
-    PyObject *spar = PyDict_New();
-    if (spar == NULL)
-        goto fail;
-    for (int i = 0; i < N_SPAR; i++) {
-        PyObject *v = PyLong_FromLong(i);
-        if (v == NULL || PyDict_SetItemString(spar, SPAR_NAMES[i], v) < 0) {
-            Py_XDECREF(v);
-            Py_DECREF(spar);
-            goto fail;
-        }
-        Py_DECREF(v);
-    }
-    if (PyModule_AddObject(m, "SPAR_INDEX", spar) < 0) {
-        Py_DECREF(spar);
-        goto fail;
-    }
     if (PyModule_AddObject(m, "CONSTANTS", consts) < 0)
         goto fail;
     consts = NULL;

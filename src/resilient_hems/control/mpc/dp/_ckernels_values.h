@@ -64,10 +64,9 @@ static void S(relax)(T *vals, int64_t row0, int64_t wk, int64_t nsub, const T *g
 static void S(relax_clipped)(T *vals, int64_t row0, int64_t wk, int64_t nsub, const T *g,
                              int64_t gw, int64_t col, const int64_t *clip_jc,
                              const double *clip_c, int64_t n_clips, int64_t j_min,
-                             int64_t j_max, int64_t lo_k, double he, const double *par,
-                             const double *sp)
+                             int64_t j_max, int64_t lo_k, double he, const double *par)
 {
-    double denom = par[ETA_C] * sp[S_UNIT];
+    double denom = par[ETA_C] * par[UNIT];
     for (int64_t j = j_min; j < j_max + 1; j++) {
         double mc = BIG;
         int found = 0;
@@ -78,7 +77,7 @@ static void S(relax_clipped)(T *vals, int64_t row0, int64_t wk, int64_t nsub, co
             }
         }
         double gc = (par[E_HI] - (par[E_LO] + he * (double)j)) / denom;
-        T q = (T)((sp[S_W_GAM] * gc + sp[S_W_FAST] * maxd(gc - 1.0, 0.0)) + mc);
+        T q = (T)((par[W_GAM] * gc + par[W_FAST] * maxd(gc - 1.0, 0.0)) + mc);
         for (int64_t ii = 0; ii < nsub; ii++) {
             int64_t o = row0 + ii * wk + (j - lo_k);
             T v = g[ii * gw + col] + q;
@@ -90,12 +89,12 @@ static void S(relax_clipped)(T *vals, int64_t row0, int64_t wk, int64_t nsub, co
 
 static void S(landing)(T *vals, int64_t bk, int64_t nr, int64_t wk, int64_t lo_k, double he,
                        double offset, const T *slack, int64_t nts, int64_t k, int64_t r0,
-                       const double *par, double w_bat, T *col)
+                       const double *par, T *col)
 {
-    /* slack: (n, nts); w_bat: the battery weight of the stage that lands here */
+    /* slack: (n, nts) */
     const T off = (T)offset;
     for (int64_t j = 0; j < wk; j++)
-        col[j] = (T)(-w_bat * (par[E_LO] + he * (double)(lo_k + j)));
+        col[j] = (T)(-par[W_BAT] * (par[E_LO] + he * (double)(lo_k + j)));
     for (int64_t j = 0; j < wk; j++)
         col[j] = col[j] - off;
     for (int64_t i = 0; i < nr; i++) {
@@ -118,9 +117,8 @@ static int S(backward_2d)(const int64_t *rows, const int64_t *first_ok, const np
                           int64_t n_actions, const double *a_delta, const double *a_cost,
                           double he, int64_t m_e, const int64_t *lo, const int64_t *hi,
                           int64_t n1, const double *par, double snap, const int64_t *base,
-                          T *vals, T *g, int64_t gw, const double *spar)
+                          T *vals, T *g, int64_t gw)
 {
-    /* t_s1: compressor levels (first_ok and has_u are (n, t_s1)); spar: (n, N_SPAR) */
     int64_t n = n1 - 1;
     T *col = malloc(sizeof(T) * (size_t)(gw > 0 ? gw : 1));
     int64_t *clip_jc = malloc(sizeof(int64_t) * (size_t)(n_actions + 1));
@@ -135,8 +133,7 @@ static int S(backward_2d)(const int64_t *rows, const int64_t *first_ok, const np
     int64_t wn = hi[n] - lo[n] + 1;
     for (int64_t o = base[n]; o < base[n + 1]; o++)
         vals[o] = (T)0.0;
-    S(landing)(vals, base[n], r1 - r0 + 1, wn, lo[n], he, 0.0, slack, nts, n, r0, par,
-               spar[(n - 1) * N_SPAR + S_W_BAT], col);
+    S(landing)(vals, base[n], r1 - r0 + 1, wn, lo[n], he, 0.0, slack, nts, n, r0, par, col);
     for (int64_t k = n - 1; k > -1; k--) {
         r0 = rows[2 * k];
         r1 = rows[2 * k + 1];
@@ -148,12 +145,11 @@ static int S(backward_2d)(const int64_t *rows, const int64_t *first_ok, const np
         for (int64_t o = bk; o < bn; o++)
             vals[o] = big;
         int64_t dm = lo[k] - lo[k + 1];
-        const double *sp = spar + k * N_SPAR;
-        double reward = sp[S_W_SEC];
+        double reward = par[W_SEC] * (double)(n - k);
         int clip_reaches = hi[k + 1] == m_e;
-        for (int64_t u = 0; u < t_s1; u++) {
-            int64_t fr = maxi(r0, first_ok[t_s1 * k + u]);
-            if (!has_u[t_s1 * k + u] || fr > r1)
+        for (int64_t u = 0; u < 2; u++) {
+            int64_t fr = maxi(r0, first_ok[2 * k + u]);
+            if (!has_u[2 * k + u] || fr > r1)
                 continue;
             int64_t nsub = r1 - fr + 1;
             int64_t tix = (k * t_s1 + u) * t_s2;
@@ -180,11 +176,11 @@ static int S(backward_2d)(const int64_t *rows, const int64_t *first_ok, const np
                 int64_t j_min = maxi(jc_min, lo[k]);
                 if (j_min <= hi[k])
                     S(relax_clipped)(vals, row0, wk, nsub, g, gw, m_e - lo[k + 1], clip_jc,
-                                     clip_c, n_clips, j_min, hi[k], lo[k], he, par, sp);
+                                     clip_c, n_clips, j_min, hi[k], lo[k], he, par);
             }
         }
         S(landing)(vals, bk, r1 - r0 + 1, wk, lo[k], he, offsets[k], slack, nts, k, r0, par,
-                   spar[maxi(k - 1, 0) * N_SPAR + S_W_BAT], col);
+                   col);
     }
     free(col);
     free(clip_jc);
@@ -212,45 +208,32 @@ static int S(forward_2d)(double t0, double e0, const double *t_house, const doub
                          int64_t n1, double he, const int64_t *base, const T *vals,
                          const int64_t *a_start, const int64_t *a_u, const int64_t *a_us,
                          const npy_bool_ *a_fast, const double *a_net, const double *a_cap,
-                         const double *a_cost, const double *idle_net, const double *par,
-                         double *u_fr, double *u_s, npy_bool_ *fast, const double *spar)
+                         const double *a_cost, const double *idle_net, double normal_cap,
+                         const double *par, double *u_fr, double *u_s, npy_bool_ *fast)
 {
-    /* 1 or 0 (feasible or not), -1 when out of memory */
     int64_t n = n1 - 1;
     int feasible = 1;
     double t_cur = t0, e_cur = e0;
-    double e_lo = par[E_LO], t_lo = par[T_LO];
-    int64_t width = 2;
-    for (int64_t k = 0; k < n; k++)
-        width = maxi(width, (int64_t)spar[k * N_SPAR + S_STEPS] + 1);
-    double *tn = malloc(sizeof(double) * (size_t)width);
-    double *tw = malloc(sizeof(double) * (size_t)width);
-    int64_t *ti = malloc(sizeof(int64_t) * (size_t)width);
-    if (tn == NULL || tw == NULL || ti == NULL) {
-        free(tn);
-        free(tw);
-        free(ti);
-        return -1;
-    }
+    double unit = par[UNIT], e_lo = par[E_LO], t_lo = par[T_LO];
     for (int64_t k = 0; k < n; k++) {
-        const double *sp = spar + k * N_SPAR;
-        double unit = sp[S_UNIT];
         int64_t r0n = rows[2 * (k + 1)], r1n = rows[2 * (k + 1) + 1];
         int64_t wn = hi[k + 1] - lo[k + 1] + 1;
-        int64_t n_lv = (int64_t)sp[S_STEPS] + 1;
-        for (int64_t lv = 0; lv < n_lv; lv++) {
-            tn[lv] = next_temperature_s(t_cur, lv, t_house[k], sp);
-            locate_t(tg, ntg, tn[lv], r0n, r1n, &ti[lv], &tw[lv]);
-        }
+        double tn0 = next_temperature(t_cur, 0, t_house[k], par);
+        double tn1 = next_temperature(t_cur, 1, t_house[k], par);
+        int64_t i0, i1;
+        double w0, w1;
+        locate_t(tg, ntg, tn0, r0n, r1n, &i0, &w0);
+        locate_t(tg, ntg, tn1, r0n, r1n, &i1, &w1);
         int64_t choice = -1;
         int b_flag = 0;
         double b_viol = 0.0, b_cost = 0.0;
         for (int64_t ai = a_start[k]; ai < a_start[k + 1]; ai++) {
-            Succ sc = successor_s(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], sp, par);
-            int64_t lv = a_u[ai];
-            double viol = sc.shortfall / unit + maxd(t_lo - TOL_T - tn[lv], 0.0);
+            Succ sc = successor(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], k, n, par);
+            int on = a_u[ai] == 1;
+            double viol = sc.shortfall / unit + maxd(t_lo - TOL_T - (on ? tn1 : tn0), 0.0);
             double x = (sc.e - e_lo) / he - (double)lo[k + 1];
-            double cost = sc.cost + S(interp_2d)(vals, base[k + 1], wn, ti[lv], tw[lv], x);
+            double cost = sc.cost + S(interp_2d)(vals, base[k + 1], wn, on ? i1 : i0,
+                                                 on ? w1 : w0, x);
             int flag = viol > 0.0;
             int better;
             if (choice < 0)
@@ -270,21 +253,17 @@ static int S(forward_2d)(double t0, double e0, const double *t_house, const doub
         }
         if (choice < 0) { /* no action passes the step limits on Gamma / discharge */
             feasible = 0;
-            e_cur = successor_s(e_cur, idle_net[k], mind(1.0, par[G_MAX]) * unit, 0.0, 0, sp,
-                                par).e;
-            t_cur = tn[0];
+            e_cur = successor(e_cur, idle_net[k], normal_cap, 0.0, 0, k, n, par).e;
+            t_cur = tn0;
             continue;
         }
         feasible = feasible && !b_flag;
         u_fr[k] = (double)a_u[choice];
         u_s[k] = (double)a_us[choice];
         fast[k] = a_fast[choice] ? 1 : 0;
-        e_cur = successor_s(e_cur, a_net[choice], a_cap[choice], a_cost[choice], a_us[choice],
-                            sp, par).e;
-        t_cur = tn[a_u[choice]];
+        e_cur = successor(e_cur, a_net[choice], a_cap[choice], a_cost[choice], a_us[choice], k,
+                          n, par).e;
+        t_cur = a_u[choice] == 1 ? tn1 : tn0;
     }
-    free(tn);
-    free(tw);
-    free(ti);
     return feasible;
 }

@@ -88,12 +88,10 @@ class ActionTable:
         return [self.stage(k) for k in range(len(self.start) - 1)]
 
     def has_u(self) -> np.ndarray:
-        """(N, 2): whether stage k has an action with u_fr = 0, 1 (with a coarse tail,
-        (N, levels): with compressor level 0, 1, ..., ``solver``)."""
+        """(N, 2): whether stage k has an action with u_fr = 0, 1."""
         n = len(self.start) - 1
         stage = np.repeat(np.arange(n), np.diff(self.start))
-        width = max(2, int(self.u_fr.max()) + 1) if len(self.u_fr) else 2
-        out = np.zeros((n, width), dtype=np.bool_)
+        out = np.zeros((n, 2), dtype=np.bool_)
         out[stage, self.u_fr] = True
         return out
 
@@ -153,38 +151,6 @@ PAR_NAMES = ("E_LO", "E_HI", "ETA_C", "ETA_D", "UNIT", "W_BAT", "W_GAM", "W_FAST
              "T_LO", "FR_A", "FR_B", "FR_D", "E_ON", "ETA_INV", "G_MIN", "G_MAX", "DIS_LIM")
 (E_LO, E_HI, ETA_C, ETA_D, UNIT, W_BAT, W_GAM, W_FAST, W_SEC, T_LO, FR_A, FR_B, FR_D, E_ON,
  ETA_INV, G_MIN, G_MAX, DIS_LIM) = range(len(PAR_NAMES))
-
-
-SPAR_NAMES = ("S_UNIT", "S_W_BAT", "S_W_GAM", "S_W_FAST", "S_W_SEC", "S_FR_A", "S_FR_B",
-              "S_FR_D", "S_STEPS")
-(S_UNIT, S_W_BAT, S_W_GAM, S_W_FAST, S_W_SEC, S_FR_A, S_FR_B, S_FR_D,
- S_STEPS) = range(len(SPAR_NAMES))
-
-
-def stage_params(model: ControllerModel) -> np.ndarray:
-    """Per stage k, what the kernels read of it (an (N, len(SPAR_NAMES)) float64 array
-    indexed by S_UNIT, ...): its E_c, the weights of its battery, gamma and fast terms
-    (times its steps), its secondary weight times its time weight, its fridge's a, b_on, d,
-    and its steps. Without a tail every row holds ``model_params``' numbers (and
-    secondary_w (N - k)), so the kernels compute what they did with constant parameters."""
-    n, w = model.n, model.weights
-    out = np.empty((n, len(SPAR_NAMES)), dtype=np.float64)
-    m = model.stage_steps
-    units = np.full(n, model.battery.charge_limit_wh)
-    fr = [(model.fridge, 0, n)]
-    if model.tail is not None:
-        t = model.tail
-        units[t.start:] = t.battery.charge_limit_wh
-        fr = [(model.fridge, 0, t.start), (t.fridge, t.start, n)]
-    out[:, S_UNIT] = units
-    out[:, S_W_BAT] = w.battery * m
-    out[:, S_W_GAM] = w.gamma * m
-    out[:, S_W_FAST] = w.fast * m
-    out[:, S_W_SEC] = w.secondary * model.time_weights
-    for f, k0, k1 in fr:
-        out[k0:k1, S_FR_A], out[k0:k1, S_FR_B], out[k0:k1, S_FR_D] = f.a, f.b_on_c, f.d
-    out[:, S_STEPS] = m
-    return out
 
 
 def model_params(model: ControllerModel) -> np.ndarray:
@@ -344,10 +310,7 @@ def action_table(model: ControllerModel, inputs: HorizonInputs) -> ActionTable:
     on or off (the secondary only where there is demand), a deficit drawn from the battery
     (if within gamma_min and the discharge cap), a surplus charged in normal mode and, where
     it exceeds the normal cap, also in fast mode (per-element the same arithmetic as a
-    scalar loop over steps and slots, vectorised). With a coarse tail, see
-    :func:`tail_action_table`."""
-    if model.tail is not None:
-        return tail_action_table(model, inputs)
+    scalar loop over steps and slots, vectorised)."""
     w, n, unit = model.weights, model.n, model.battery.charge_limit_wh
     normal = min(1.0, model.gamma_max) * unit
     fast_cap = model.gamma_max * unit
@@ -375,51 +338,6 @@ def action_table(model: ControllerModel, inputs: HorizonInputs) -> ActionTable:
         np.broadcast_to(fast, shape)[valid].astype(np.bool_), net[valid],
         np.where(fast == 1, fast_cap, normal).repeat(n, axis=0)[valid], delta[valid],
         cost[valid])
-
-
-def tail_action_table(model: ControllerModel, inputs: HorizonInputs) -> ActionTable:
-    """:func:`action_table` of a model with a coarse tail, on its stage inputs: a stage of
-    m steps runs the compressor for l = 0..m of its steps (``u_fr`` holds the level l; the
-    plan's u_fr is l/m, its energy l/m of the stage's E_on), the secondary for all or none
-    of them, with the stage's E_c, discharge cap and weights (``stage_params``)."""
-    n, b = model.n, model.battery
-    sp = stage_params(model)
-    m = model.stage_steps
-    levels = int(m.max()) + 1
-    e_on = np.full(n, model.fridge.energy_on_wh)
-    dis = np.full(n, b.discharge_limit_wh)
-    t = model.tail
-    assert t is not None
-    e_on[t.start:], dis[t.start:] = t.fridge.energy_on_wh, t.battery.discharge_limit_wh
-    slots = np.array([(lv, u_s, fast) for lv in range(levels) for u_s in (0, 1)
-                      for fast in (0, 1)])
-    lv, u_s, fast = (slots[None, :, i] for i in range(3))
-    unit = sp[:, S_UNIT][:, None]
-    normal = min(1.0, model.gamma_max) * unit
-    fast_cap = model.gamma_max * unit
-    pv = np.asarray(inputs.pv_wh, dtype=float)[:n, None]
-    sec = np.asarray(inputs.secondary_wh, dtype=float)[:n, None]
-    load = lv / m[:, None] * e_on[:, None] + u_s * sec
-    net = pv - load / model.eta_inverter
-    deficit = net < 0
-    charged = np.where(fast == 1, np.minimum(net, fast_cap), np.minimum(net, normal))
-    gamma = np.where(deficit, net / unit, charged / unit)
-    delta = np.where(deficit, net / b.eta_discharge, b.eta_charge * charged)
-    cost = (sp[:, S_W_GAM][:, None] * gamma
-            + sp[:, S_W_FAST][:, None] * np.maximum(gamma - 1.0, 0.0)
-            - sp[:, S_W_SEC][:, None] * u_s)
-    ok_deficit = ~((gamma < model.gamma_min - TOL_G) | (-net > dis[:, None] + TOL_E))
-    valid = (lv <= m[:, None]) & ((u_s == 0) | (sec > 0)) & np.where(
-        deficit, (fast == 0) & ok_deficit,
-        (fast == 0) | ((net > normal) & (fast_cap > normal)))
-    start = np.zeros(n + 1, dtype=np.int64)
-    start[1:] = np.cumsum(valid.sum(axis=1))
-    shape = valid.shape
-    return ActionTable(
-        start, np.broadcast_to(lv, shape)[valid].astype(np.int64),
-        np.broadcast_to(u_s, shape)[valid].astype(np.int64),
-        np.broadcast_to(fast, shape)[valid].astype(np.bool_), net[valid],
-        np.where(fast == 1, fast_cap, normal)[valid], delta[valid], cost[valid])
 
 
 def actions(model: ControllerModel, inputs: HorizonInputs) -> list[list[Action]]:

@@ -52,48 +52,41 @@ from resilient_hems.control.mpc.dp.grid import (
     FR_D,
     G_MAX,
     G_MIN,
-    S_FR_A,
-    S_FR_B,
-    S_FR_D,
-    S_STEPS,
-    S_UNIT,
-    S_W_BAT,
-    S_W_FAST,
-    S_W_GAM,
-    S_W_SEC,
     T_LO,
     TOL_E,
     TOL_T,
     UNIT,
+    W_BAT,
+    W_FAST,
+    W_GAM,
+    W_SEC,
 )
 
 # ---- shared steps ------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def successor_s(e, net, cap, cost, u_s, sp, par):  # pragma: no cover - compiled
+def successor(e, net, cap, cost, u_s, k, n, par):  # pragma: no cover - compiled
     """(E', cost, shortfall): ``grid.successor`` with ``bus_step_wh`` written out in the
-    same operations (charge capped by the headroom to e_hi; a deficit drawn in full), at a
-    stage with the parameters ``sp`` (its row of ``grid.stage_params``): its E_c, weights
-    and secondary weight (which holds the time weight)."""
+    same operations (charge capped by the headroom to e_hi; a deficit drawn in full)."""
     eta_c, eta_d = par[ETA_C], par[ETA_D]
     if net >= 0:
         headroom = max(par[E_HI] - e, 0.0) / eta_c
         charge = max(min(net, headroom, cap), 0.0)
         e_next = e + eta_c * charge - 0.0 / eta_d
         if charge < min(net, cap):
-            gamma = charge / sp[S_UNIT]
-            cost = (sp[S_W_GAM] * gamma + sp[S_W_FAST] * max(gamma - 1.0, 0.0)
-                    - sp[S_W_SEC] * u_s)
+            gamma = charge / par[UNIT]
+            cost = (par[W_GAM] * gamma + par[W_FAST] * max(gamma - 1.0, 0.0)
+                    - par[W_SEC] * (n - k) * u_s)
         return e_next, cost, 0.0
     e_next = e + eta_c * 0.0 - (-net) / eta_d
     return e_next, cost, max(par[E_LO] - TOL_E - e_next, 0.0)
 
 
 @njit(cache=True)
-def next_temperature_s(t, lv, t_house, sp):  # pragma: no cover - compiled
-    """The fridge a stage on: compressor level ``lv`` of the stage's S_STEPS steps."""
-    return sp[S_FR_A] * t + sp[S_FR_B] * (lv / sp[S_STEPS]) + sp[S_FR_D] * t_house
+def next_temperature(t, u, t_house, par):  # pragma: no cover - compiled
+    """``models.fridge.next_temperature_c`` for a scalar state and an int decision."""
+    return par[FR_A] * t + par[FR_B] * u + par[FR_D] * t_house
 
 
 @njit(cache=True)
@@ -151,7 +144,7 @@ def reachable_rows(t_idx, first_ok, has_u, i0):  # pragma: no cover - compiled
     for k in range(n):
         r0, r1 = rows[k, 0], rows[k, 1]
         lo_i, hi_i = nt, -1
-        for u in range(t_idx.shape[1]):
+        for u in range(2):
             fr = max(r0, first_ok[k, u])
             if fr <= r1 and has_u[k, u]:
                 lo_i = min(lo_i, t_idx[k, u, fr])
@@ -218,11 +211,11 @@ def _relax(vals, row0, wk, nsub, g, whole, f, first, stop, c, cast):  # pragma: 
 
 @njit(cache=True)
 def _relax_clipped(vals, row0, wk, nsub, g, col, clip_jc, clip_c, n_clips, j_min, j_max,
-                   lo_k, he, par, sp, cast):  # pragma: no cover - compiled
+                   lo_k, he, par, cast):  # pragma: no cover - compiled
     """Columns j_min..j_max whose charge is clipped at e_hi: they land on e_hi (column
     ``col`` of g) with Gamma = (e_hi - E)/(eta_c E_c) and the least secondary term of the
-    actions clipped there (E_c and the weights of the stage, ``sp``)."""
-    denom = par[ETA_C] * sp[S_UNIT]
+    actions clipped there."""
+    denom = par[ETA_C] * par[UNIT]
     for j in range(j_min, j_max + 1):
         mc = BIG
         found = False
@@ -231,7 +224,7 @@ def _relax_clipped(vals, row0, wk, nsub, g, col, clip_jc, clip_c, n_clips, j_min
                 mc = clip_c[ci]
                 found = True
         gc = (par[E_HI] - (par[E_LO] + he * j)) / denom
-        cast[0] = (sp[S_W_GAM] * gc + sp[S_W_FAST] * max(gc - 1.0, 0.0)) + mc
+        cast[0] = (par[W_GAM] * gc + par[W_FAST] * max(gc - 1.0, 0.0)) + mc
         q = cast[0]
         for ii in range(nsub):
             o = row0 + ii * wk + (j - lo_k)
@@ -241,15 +234,14 @@ def _relax_clipped(vals, row0, wk, nsub, g, col, clip_jc, clip_c, n_clips, j_min
 
 
 @njit(cache=True)
-def _landing(vals, bk, nr, wk, lo_k, he, offset, slack, k, r0, par, w_bat, col
+def _landing(vals, bk, nr, wk, lo_k, he, offset, slack, k, r0, par, col
              ):  # pragma: no cover - compiled
     """Add the landing-state terms of S_k: (-battery_w E - O_k), then the slack of the row
-    (``col``: scratch of the value type, at least wk long; ``w_bat``: the battery weight of
-    the stage that lands here)."""
+    (``col``: scratch of the value type, at least wk long)."""
     col[0] = offset
     off = col[0]
     for j in range(wk):
-        col[j] = -w_bat * (par[E_LO] + he * (lo_k + j))
+        col[j] = -par[W_BAT] * (par[E_LO] + he * (lo_k + j))
     for j in range(wk):
         col[j] = col[j] - off
     for i in range(nr):
@@ -264,11 +256,10 @@ def _landing(vals, bk, nr, wk, lo_k, he, offset, slack, k, r0, par, w_bat, col
 
 @njit(cache=True, nogil=True)
 def backward_2d(rows, first_ok, has_u, t_idx, t_wt, slack, offsets, a_start, a_u, a_us,
-                a_delta, a_cost, he, m_e, lo, hi, par, snap, base, vals, g, spar
+                a_delta, a_cost, he, m_e, lo, hi, par, snap, base, vals, g
                 ):  # pragma: no cover - compiled
     """S_k of every stage into ``vals`` (layout of ``stage_layout``); g is scratch of at
-    least (rows, columns) of the largest stage; ``spar`` the stages' parameters
-    (``grid.stage_params``); compressor levels u = 0 .. t_idx.shape[1] - 1."""
+    least (rows, columns) of the largest stage."""
     n = lo.shape[0] - 1
     cast = np.empty(1, vals.dtype)
     col = np.empty(g.shape[1], vals.dtype)
@@ -278,8 +269,7 @@ def backward_2d(rows, first_ok, has_u, t_idx, t_wt, slack, offsets, a_start, a_u
     wn = hi[n] - lo[n] + 1
     for o in range(base[n], base[n + 1]):
         vals[o] = 0.0
-    _landing(vals, base[n], r1 - r0 + 1, wn, lo[n], he, 0.0, slack, n, r0, par,
-             spar[n - 1, S_W_BAT], col)
+    _landing(vals, base[n], r1 - r0 + 1, wn, lo[n], he, 0.0, slack, n, r0, par, col)
     for k in range(n - 1, -1, -1):
         r0, r1 = rows[k, 0], rows[k, 1]
         r0n = rows[k + 1, 0]
@@ -290,10 +280,9 @@ def backward_2d(rows, first_ok, has_u, t_idx, t_wt, slack, offsets, a_start, a_u
         for o in range(bk, bn):
             vals[o] = big
         dm = lo[k] - lo[k + 1]
-        sp = spar[k]
-        reward = sp[S_W_SEC]
+        reward = par[W_SEC] * (n - k)
         clip_reaches = hi[k + 1] == m_e
-        for u in range(t_idx.shape[1]):
+        for u in range(2):
             fr = max(r0, first_ok[k, u])
             if not has_u[k, u] or fr > r1:
                 continue
@@ -315,9 +304,8 @@ def backward_2d(rows, first_ok, has_u, t_idx, t_wt, slack, offsets, a_start, a_u
                 j_min = max(clip_jc[:n_clips].min(), lo[k])
                 if j_min <= hi[k]:
                     _relax_clipped(vals, row0, wk, nsub, g, m_e - lo[k + 1], clip_jc, clip_c,
-                                   n_clips, j_min, hi[k], lo[k], he, par, sp, cast)
-        _landing(vals, bk, r1 - r0 + 1, wk, lo[k], he, offsets[k], slack, k, r0, par,
-                 spar[max(k - 1, 0), S_W_BAT], col)
+                                   n_clips, j_min, hi[k], lo[k], he, par, cast)
+        _landing(vals, bk, r1 - r0 + 1, wk, lo[k], he, offsets[k], slack, k, r0, par, col)
 
 
 @njit(cache=True)
@@ -329,38 +317,30 @@ def _locate_t(tg, t, r0, r1):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def forward_2d(t0, e0, t_house, tg, rows, lo, hi, he, base, vals, a_start, a_u, a_us,
-               a_fast, a_net, a_cap, a_cost, idle_net, par, u_fr, u_s, fast, spar
+               a_fast, a_net, a_cap, a_cost, idle_net, normal_cap, par, u_fr, u_s, fast
                ):  # pragma: no cover - compiled
-    """``passes``' 2-D forward pass: fills u_fr (the compressor level of each stage's
-    action: its on/off without a tail), u_s, fast; returns whether every step had an action
+    """``passes``' 2-D forward pass: fills u_fr, u_s, fast; returns whether every step had an action
     within the hard limits."""
     n = lo.shape[0] - 1
     feasible = True
     t_cur, e_cur = t0, e0
-    e_lo, t_lo = par[E_LO], par[T_LO]
-    width = 2
+    unit, e_lo, t_lo = par[UNIT], par[E_LO], par[T_LO]
     for k in range(n):
-        width = max(width, int(spar[k, S_STEPS]) + 1)
-    tn, ti, tw = np.empty(width), np.empty(width, np.int64), np.empty(width)
-    for k in range(n):
-        sp = spar[k]
-        unit = sp[S_UNIT]
         r0n, r1n = rows[k + 1, 0], rows[k + 1, 1]
         wn = hi[k + 1] - lo[k + 1] + 1
-        for lv in range(int(sp[S_STEPS]) + 1):
-            tn[lv] = next_temperature_s(t_cur, lv, t_house[k], sp)
-            i_lv, w_lv = _locate_t(tg, tn[lv], r0n, r1n)
-            ti[lv] = i_lv
-            tw[lv] = w_lv
+        tn0 = next_temperature(t_cur, 0, t_house[k], par)
+        tn1 = next_temperature(t_cur, 1, t_house[k], par)
+        i0, w0 = _locate_t(tg, tn0, r0n, r1n)
+        i1, w1 = _locate_t(tg, tn1, r0n, r1n)
         choice = -1
         b_flag, b_viol, b_cost = False, 0.0, 0.0
         for ai in range(a_start[k], a_start[k + 1]):
-            en, cost, short = successor_s(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai],
-                                          sp, par)
-            lv = a_u[ai]
-            viol = short / unit + max(t_lo - TOL_T - tn[lv], 0.0)
+            en, cost, short = successor(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], k,
+                                        n, par)
+            on = a_u[ai] == 1
+            viol = short / unit + max(t_lo - TOL_T - (tn1 if on else tn0), 0.0)
             x = (en - e_lo) / he - lo[k + 1]
-            cost += _interp_2d(vals, base[k + 1], wn, ti[lv], tw[lv], x)
+            cost += _interp_2d(vals, base[k + 1], wn, i1 if on else i0, w1 if on else w0, x)
             flag = viol > 0.0
             if choice < 0:
                 better = True
@@ -374,15 +354,14 @@ def forward_2d(t0, e0, t_house, tg, rows, lo, hi, he, base, vals, a_start, a_u, 
                 choice, b_flag, b_viol, b_cost = ai, flag, viol, cost
         if choice < 0:  # no action passes the step limits on Gamma / discharge
             feasible = False
-            e_cur = successor_s(e_cur, idle_net[k], min(1.0, par[G_MAX]) * unit, 0.0, 0, sp,
-                                par)[0]
-            t_cur = tn[0]
+            e_cur = successor(e_cur, idle_net[k], normal_cap, 0.0, 0, k, n, par)[0]
+            t_cur = tn0
             continue
         feasible = feasible and not b_flag
         u_fr[k], u_s[k], fast[k] = a_u[choice], a_us[choice], a_fast[choice]
-        e_cur = successor_s(e_cur, a_net[choice], a_cap[choice], a_cost[choice],
-                            a_us[choice], sp, par)[0]
-        t_cur = tn[a_u[choice]]
+        e_cur = successor(e_cur, a_net[choice], a_cap[choice], a_cost[choice], a_us[choice],
+                          k, n, par)[0]
+        t_cur = tn1 if a_u[choice] == 1 else tn0
     return feasible
 
 
@@ -391,12 +370,12 @@ def forward_2d(t0, e0, t_house, tg, rows, lo, hi, he, base, vals, a_start, a_u, 
 
 @njit(cache=True, nogil=True)
 def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cells, par, snap,
-                base, vals, spar):  # pragma: no cover - compiled
+                base, vals):  # pragma: no cover - compiled
     """The refinement's V_k on every stage's window into ``vals`` (stage k at base[k]), using
-    the actions that share the plan's compressor decision (level); False if a stage has
-    none. ``spar``: the stages' parameters."""
+    the actions that share the plan's compressor decision; False if a stage has none."""
     n = lo.shape[0] - 1
     e_lo, e_hi = par[E_LO], par[E_HI]
+    w_bat, denom = par[W_BAT], par[ETA_C] * par[UNIT]
     width = (hi - lo).max() + 1
     vn, dvn = np.empty(width), np.empty(width)  # V_{k+1} and its differences, as numpy's
     for o in range(base[n], base[n + 1]):
@@ -410,8 +389,6 @@ def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cell
             dvn[j] = vn[j + 1] - vn[j]
         best = vals[bk:bk + wk]
         best[:] = BIG
-        sp = spar[k]
-        w_bat, denom = sp[S_W_BAT], par[ETA_C] * sp[S_UNIT]
         top = hi[k + 1] == cells
         n_used = 0
         for ai in range(a_start[k], a_start[k + 1]):
@@ -435,11 +412,11 @@ def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cell
                     dst[j] = d if d < v else v
             if s > 0.0 and top:  # clipped charges land on e_hi
                 jc = max(math.ceil(cells - s - CLIP_EPS), lo[k])
-                tail = vn[cells - lo[k + 1]] - sp[S_W_SEC] * a_us[ai]
+                tail = vn[cells - lo[k + 1]] - par[W_SEC] * (n - k) * a_us[ai]
                 for j in range(jc, hi[k] + 1):
                     node = e_lo + he * j
                     gc = (e_hi - node) / denom
-                    q = (sp[S_W_GAM] * gc + sp[S_W_FAST] * max(gc - 1.0, 0.0)
+                    q = (par[W_GAM] * gc + par[W_FAST] * max(gc - 1.0, 0.0)
                          - w_bat * (e_hi - node)) + tail
                     d = best[j - lo[k]]
                     best[j - lo[k]] = d if d < q else q
@@ -452,23 +429,22 @@ def backward_1d(a_start, a_u, a_us, a_delta, a_cost, plan_u_fr, lo, hi, he, cell
 
 @njit(cache=True, nogil=True)
 def forward_1d(e0, a_start, a_u, a_us, a_fast, a_net, a_cap, a_cost, plan_u_fr, lo, hi, he,
-               base, vals, par, u_s, fast, spar):  # pragma: no cover - compiled
+               base, vals, par, u_s, fast):  # pragma: no cover - compiled
     """The refinement's forward pass: fills u_s and fast; False where a step has no action
     with a finite value (the refinement then gives up)."""
     n = lo.shape[0] - 1
     e_cur = e0
     for k in range(n):
-        sp = spar[k]
         wn = hi[k + 1] - lo[k + 1] + 1
         best, choice, e_next = BIG, -1, e_cur
         for ai in range(a_start[k], a_start[k + 1]):
             if a_u[ai] != plan_u_fr[k]:
                 continue
-            en, cost, short = successor_s(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai],
-                                          sp, par)
+            en, cost, short = successor(e_cur, a_net[ai], a_cap[ai], a_cost[ai], a_us[ai], k,
+                                        n, par)
             if short > 0.0:
                 continue
-            total = cost - sp[S_W_BAT] * en + _interp_1d(vals, base[k + 1], wn,
+            total = cost - par[W_BAT] * en + _interp_1d(vals, base[k + 1], wn,
                                                         (en - par[E_LO]) / he - lo[k + 1])
             if total < best:
                 best, choice, e_next = total, ai, en

@@ -50,12 +50,7 @@ from resilient_hems.control.mpc.dp.grid import (
     successor,
     t_grid,
 )
-from resilient_hems.control.mpc.problem import (
-    ControllerModel,
-    HorizonInputs,
-    _simulate_segments,
-    simulate_model,
-)
+from resilient_hems.control.mpc.problem import ControllerModel, HorizonInputs, simulate_model
 from resilient_hems.models.fridge import next_temperature_c
 from resilient_hems.native import Kernels, KernelSpec, kernels
 
@@ -79,9 +74,6 @@ def _c_module_fits(mod: ModuleType) -> str | None:
         return "indexes model_params otherwise than grid.py"
     if getattr(mod, "CONSTANTS", None) != {name: getattr(grid, name) for name in C_CONSTANTS}:
         return "has other constants than grid.py"
-    if getattr(mod, "SPAR_INDEX", None) != {name: getattr(grid, name)
-                                            for name in grid.SPAR_NAMES}:
-        return "indexes stage_params otherwise than grid.py"
     return None
 
 
@@ -115,10 +107,7 @@ def simulate_compiled(model: ControllerModel, inputs: HorizonInputs, u_fr: np.nd
     """``problem.simulate_model`` by the compiled roll-out (``kernels.rollout``): the
     same (gamma, t_fr, e_bat, feasible), bit for bit (``tests/unit/test_dp_kernels.py``),
     in microseconds rather than a few hundred of them. ``par`` is ``model_params(model)``
-    if the caller has it. A model with a coarse tail is rolled out segment by segment
-    (``problem.ControllerModel.segments``), each on its own parameters."""
-    if model.tail is not None:
-        return _simulate_segments(model, inputs, u_fr, u_s, fast, simulate_compiled)
+    if the caller has it."""
     n = len(u_fr)
 
     def f64(x: Any) -> np.ndarray:
@@ -150,7 +139,6 @@ class Stages:
     t_idx: np.ndarray  # (n, 2, nt): cell of the T successor of each row per (k, u_fr)
     t_wt: np.ndarray  # its interpolation weight
     first_ok: np.ndarray  # (n, 2): first row whose successor stays above t_lo
-    # (with a coarse tail the second dimension is the compressor level 0..max steps)
     slack: np.ndarray  # (n, nt): slack cost of landing on each row from stage k
     rows: np.ndarray  # (n + 1, 2): reachable rows per stage
     has_u: np.ndarray  # (n, 2): whether stage k has an action with u_fr = 0, 1
@@ -167,11 +155,8 @@ def stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid, has_u: n
     dt = np.dtype(grid.dtype)
     tg = t_grid(model, grid, max(t0, float(t_house.max())))
     nt = len(tg)
-    if model.tail is None:
-        tp = next_temperature_c(tg[None, None, :], np.arange(2.0)[None, :, None],
-                                t_house[:, None, None], model.fridge)
-    else:
-        tp = _tail_successors(model, tg, t_house, has_u.shape[1])
+    tp = next_temperature_c(tg[None, None, :], np.arange(2.0)[None, :, None],
+                            t_house[:, None, None], model.fridge)
     pos = np.clip(tp, tg[0], tg[-1])
     t_idx = np.clip(np.searchsorted(tg, pos, side="right") - 1, 0, nt - 2)
     t_wt = ((pos - tg[t_idx]) / (tg[t_idx + 1] - tg[t_idx])).astype(dt)
@@ -185,18 +170,6 @@ def stages(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid, has_u: n
     rows = reach(t_idx, first_ok, has_u, i0)
     offsets = np.where(sec_on, -w.secondary * model.time_weights, 0.0).tolist()
     return Stages(model, inputs, dt, tg, t_idx, t_wt, first_ok, slack, rows, has_u, offsets)
-
-
-def _tail_successors(model: ControllerModel, tg: np.ndarray, t_house: np.ndarray,
-                     levels: int) -> np.ndarray:
-    """(n, levels, nt): the fridge one stage on from each node under compressor level l of
-    the stage's steps (l/m of its b_on; levels a stage does not have repeat its last)."""
-    sp = grid.stage_params(model)
-    m = sp[:, grid.S_STEPS][:, None]
-    frac = np.minimum(np.arange(levels, dtype=float)[None, :], m) / m
-    return (sp[:, grid.S_FR_A][:, None, None] * tg[None, None, :]
-            + (sp[:, grid.S_FR_B][:, None] * frac)[:, :, None]
-            + (sp[:, grid.S_FR_D] * t_house)[:, None, None])
 
 
 def reachable_rows(t_idx: np.ndarray, first_ok: np.ndarray, has_u: np.ndarray, i0: int
@@ -245,13 +218,9 @@ def sweep_2d_numpy(st: Stages, ew: EWindows, acts: list[list[Action]]) -> Sweep:
     return u_fr, u_s, fast, feasible, stored[0], sum(int(s.size) for s in stored)
 
 
-def sweep_2d_compiled(st: Stages, ew: EWindows, tab: ActionTable, par: np.ndarray,
-                      spar: np.ndarray | None = None) -> Sweep:
+def sweep_2d_compiled(st: Stages, ew: EWindows, tab: ActionTable, par: np.ndarray) -> Sweep:
     """Both passes in the kernels: all stages' values in one flat buffer (``par`` is
-    ``model_params`` of the stages' model, ``spar`` its ``stage_params``). With a coarse
-    tail the plan's u_fr is the share of a stage's steps the compressor runs."""
-    if spar is None:
-        spar = grid.stage_params(st.model)
+    ``model_params`` of the stages' model)."""
     model, inputs, n = st.model, st.inputs, st.model.n
     lo, hi = ew.lo.astype(np.int64), ew.hi.astype(np.int64)
     rows = st.rows.astype(np.int64)
@@ -264,16 +233,15 @@ def sweep_2d_compiled(st: Stages, ew: EWindows, tab: ActionTable, par: np.ndarra
                      st.t_idx.astype(np.int64), st.t_wt, st.slack,
                      np.asarray(st.offsets, dtype=np.float64), tab.start, tab.u_fr, tab.u_s,
                      tab.delta, tab.cost, ew.step_wh, ew.cells, lo, hi, par, SNAP_2D, base,
-                     vals, g, spar)
+                     vals, g)
     u_fr, u_s, fast = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
     idle = np.asarray(inputs.pv_wh, dtype=np.float64)[:n]  # idle_actions' net
+    normal = min(1.0, model.gamma_max) * model.battery.charge_limit_wh
     feasible = kern.forward_2d(
         float(inputs.t_fr0_c), float(inputs.e_bat0_wh),
         np.asarray(inputs.t_house_c, dtype=np.float64)[:n], st.tg, rows, lo, hi, ew.step_wh,
         base, vals, tab.start, tab.u_fr, tab.u_s, tab.fast, tab.net, tab.cap, tab.cost, idle,
-        par, u_fr, u_s, fast, spar)
-    if model.tail is not None:
-        u_fr /= spar[:, grid.S_STEPS]
+        normal, par, u_fr, u_s, fast)
     stage0 = vals[base[0]:base[1]].reshape(int(n_rows[0]), int(n_cols[0]))
     return u_fr, u_s, fast, bool(feasible), stage0, int(vals.size)
 
@@ -425,14 +393,10 @@ def _forward_2d(st: Stages, ew: EWindows, stored: list[np.ndarray], acts: list[l
 
 def sweep_1d_compiled(model: ControllerModel, inputs: HorizonInputs, tab: ActionTable,
                       lo: np.ndarray, hi: np.ndarray, he: float, cells: int,
-                      u_fr: np.ndarray | None = None, spar: np.ndarray | None = None
-                      ) -> tuple[np.ndarray | None, np.ndarray]:
+                      u_fr: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
     """The refinement's passes in the kernels with compressor schedule ``u_fr`` (default:
-    off; with a coarse tail, the compressor levels) on the E windows lo, hi of the grid
-    e_lo + he * c, c = 0..cells: (u_s, fast), u_s None where :func:`sweep_1d_numpy` gives
-    up. ``spar``: ``stage_params(model)`` if the caller has it."""
-    if spar is None:
-        spar = grid.stage_params(model)
+    off) on the E windows lo, hi of the grid e_lo + he * c, c = 0..cells: (u_s, fast), u_s
+    None where :func:`sweep_1d_numpy` gives up."""
     n = model.n
     u_fr = np.zeros(n, dtype=np.int64) if u_fr is None else u_fr
     lo, hi = lo.astype(np.int64), hi.astype(np.int64)
@@ -443,11 +407,11 @@ def sweep_1d_compiled(model: ControllerModel, inputs: HorizonInputs, tab: Action
     u_s = np.zeros(n)
     fast = np.zeros(n, dtype=bool)
     if not kern.backward_1d(tab.start, tab.u_fr, tab.u_s, tab.delta, tab.cost, u_fr, lo, hi,
-                            he, cells, par, SNAP_1D, base, vals, spar):
+                            he, cells, par, SNAP_1D, base, vals):
         return None, fast
     if not kern.forward_1d(float(inputs.e_bat0_wh), tab.start, tab.u_fr, tab.u_s, tab.fast,
                            tab.net, tab.cap, tab.cost, u_fr, lo, hi, he, base, vals, par,
-                           u_s, fast, spar):
+                           u_s, fast):
         return None, fast
     return u_s, fast
 

@@ -121,20 +121,6 @@ at each step, the action minimising stage cost + interpolated value at the exact
 and the result is replayed by ``simulate_model``. The refined plan replaces the DP's only
 if it is feasible and its exact J is lower, so refinement never makes a plan worse.
 
-Coarse tail
------------
-With ``model.tail`` (``problem.Tail``: ``[controller] tail_from_step``, ``tail_stage_steps``)
-the stages from the tail's start on each span m steps: the solve takes the horizon's steps
-as stages (``problem.stage_inputs``), every pass reads each stage's own E_c, weights and
-fridge (``grid.stage_params``, one row per stage, which without a tail holds the constant
-numbers, so the passes compute what they did), and a tail stage's compressor decision is a
-level l = 0..m, the share l/m of its steps it runs (the on-steps spread over the stage:
-l/m of the stage's b_on and E_on), so the T successors, reachable rows and actions have one
-entry per level rather than per on/off. The plan is per stage, rolled out segment by
-segment (``problem.ControllerModel.segments``); the closed loop applies its first step,
-which is always a step. :class:`WarmDP` carries a plan one step on by shifting its steps
-and keeping its tail stages. The numpy passes do not take a tail.
-
 Modules of the package, each importing only those before it: ``grid`` (settings, actions,
 windows, interpolation: what every pass shares), ``kernels`` (the passes as numba loops,
 and their C copy ``_ckernels.c``), ``passes`` (the passes in numpy
@@ -163,7 +149,6 @@ from resilient_hems.control.mpc.dp.grid import (
     interp,
     locate_t,
     model_params,
-    stage_params,
     tube_windows,
 )
 from resilient_hems.control.mpc.dp.passes import (
@@ -181,7 +166,6 @@ from resilient_hems.control.mpc.problem import (
     HorizonInputs,
     Plan,
     objective,
-    stage_inputs,
 )
 from resilient_hems.messages import SolveStatus
 
@@ -197,18 +181,13 @@ class _Problem:
     has_u: np.ndarray  # (N, 2): whether stage k has an action with u_fr = 0, 1
     acts: list[list[Action]] | None
     par: np.ndarray
-    spar: np.ndarray  # stage_params: the kernels' per-stage numbers
 
 
 def _problem(model: ControllerModel, inputs: HorizonInputs, kernel: Kernel) -> _Problem:
-    if model.tail is not None and kernel == "numpy":
-        raise ValueError("a coarse tail (controller.tail_from_step) runs on the compiled "
-                         "kernels only, not on DPGrid(kernel='numpy')")
     check(model, inputs)
     table = action_table(model, inputs)  # the same for every pass: not grid-dependent
     return _Problem(model, inputs, table, table.has_u(),
-                    table.lists() if kernel == "numpy" else None, model_params(model),
-                    stage_params(model))
+                    table.lists() if kernel == "numpy" else None, model_params(model))
 
 
 @dataclass
@@ -227,7 +206,7 @@ def _run_pass(pb: _Problem, st: Stages, ew: EWindows, kernel: Kernel) -> _Pass:
         u_fr, u_s, fast, feasible, stage0, n_states = sweep_2d_numpy(st, ew, pb.acts)
     else:
         u_fr, u_s, fast, feasible, stage0, n_states = sweep_2d_compiled(st, ew, pb.table,
-                                                                        pb.par, pb.spar)
+                                                                        pb.par)
     gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, u_fr, u_s, fast)
     r0, r1 = st.rows[0]
     t0, e0 = float(inputs.t_fr0_c), float(inputs.e_bat0_wh)
@@ -268,18 +247,7 @@ def solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid = DEFAU
     when the battery needs more than ``grid.max_e_cells`` cells; 0 if none ran)}.
     ``status`` is "optimal", or "infeasible" if at some step no action respects the hard
     limits (the plan then takes the least violating action there).
-
-    With a coarse tail (``model.tail``) ``inputs`` are the horizon's steps (at least
-    ``model.lookahead_steps``), which the solve takes as stages (``stage_inputs``), and the
-    plan's arrays are per stage (``u_fr`` of a tail stage: the share of its steps the
-    compressor runs).
     """
-    return _solve_dp(model, stage_inputs(model, inputs), grid, guide_path)
-
-
-def _solve_dp(model: ControllerModel, inputs: HorizonInputs, grid: DPGrid,
-              guide_path: np.ndarray | None) -> Plan:
-    """:func:`solve_dp` on the model's stage inputs."""
     t_start = time.perf_counter()
     pb = _problem(model, inputs, grid.kernel)
     st = stages(model, inputs, grid, pb.has_u)
@@ -331,7 +299,7 @@ def _refine(pb: _Problem, plan: Plan, refine: RefineGrid, kernel: Kernel) -> Pla
     windows = tube_windows(pb.model, refine.e_step_wh, refine.half_width_wh,
                            _battery_path(pb.inputs, plan))
     return _refine_secondary(pb.model, pb.inputs, plan, pb.table, windows.lo, windows.hi,
-                            windows.step_wh, windows.cells, kernel, pb.spar)
+                            windows.step_wh, windows.cells, kernel)
 
 
 def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
@@ -341,30 +309,25 @@ def refine_plan(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
     strictly better in exact J or ``plan`` is not feasible."""
     if plan.status is not SolveStatus.OPTIMAL:
         return None
-    return _refine(_problem(model, stage_inputs(model, inputs), kernel), plan, refine, kernel)
+    return _refine(_problem(model, inputs, kernel), plan, refine, kernel)
 
 
 def _refine_secondary(model: ControllerModel, inputs: HorizonInputs, plan: Plan,
                      table: ActionTable, lo: np.ndarray, hi: np.ndarray, step_wh: float,
-                     cells: int, kernel: str = "numba", spar: np.ndarray | None = None
-                     ) -> Plan | None:
+                     cells: int, kernel: str = "numba") -> Plan | None:
     """The best plan with ``plan``'s compressor schedule on the given E windows (stage k
     holds global columns lo[k]..hi[k] of the grid e_lo + step_wh * c, c = 0..cells), or
     None if it is not strictly better than ``plan`` in exact J; ``table`` holds the DP's
     actions of every stage."""
     n = model.n
-    u_fr = np.asarray(plan.u_fr)
-    if model.tail is not None:  # the compressor levels
-        u_fr = u_fr * model.stage_steps
-    u_fr = u_fr.round().astype(np.int64)
+    u_fr = np.asarray(plan.u_fr).round().astype(np.int64)
     if kernel == "numpy":
         acts = [[a for a in table.stage(k) if a.u_fr == u_fr[k]] for k in range(n)]
         if any(not stage for stage in acts):
             return None
         u_s, fast = sweep_1d_numpy(model, inputs, acts, lo, hi, step_wh, cells)
     else:
-        u_s, fast = sweep_1d_compiled(model, inputs, table, lo, hi, step_wh, cells, u_fr,
-                                      spar)
+        u_s, fast = sweep_1d_compiled(model, inputs, table, lo, hi, step_wh, cells, u_fr)
     if u_s is None:
         return None
     gamma, t_fr, e_bat, ok = replay(kernel)(model, inputs, plan.u_fr, u_s, fast)
@@ -411,7 +374,7 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     t0 = time.perf_counter()
     if dtype in _WARM:
         return 0.0
-    m = replace(model, n=3, tail=None)
+    m = replace(model, n=3)
     b = m.battery
     inp = HorizonInputs(0.5 * (m.t_lo_c + m.t_hi_c), 0.5 * (b.e_lo_wh + b.e_hi_wh),
                         np.array([0.0, 3.0 * b.charge_limit_wh, 0.0]), np.full(3, 25.0),
@@ -419,9 +382,8 @@ def warm_up_kernels(model: ControllerModel, dtype: str = "float32") -> float:
     grid = replace(DEFAULT_GRID, dtype=dtype, guide=None)  # type: ignore[arg-type]
     pb = _problem(m, inp, "numba")
     windows = full_windows(m, grid.e_step_wh, grid.max_e_cells)
-    sweep_2d_compiled(stages(m, inp, grid, pb.has_u), windows, pb.table, pb.par, pb.spar)
-    sweep_1d_compiled(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells,
-                      spar=pb.spar)
+    sweep_2d_compiled(stages(m, inp, grid, pb.has_u), windows, pb.table, pb.par)
+    sweep_1d_compiled(m, inp, pb.table, windows.lo, windows.hi, windows.step_wh, windows.cells)
     simulate_compiled(m, inp, np.ones(3), np.ones(3))
     _WARM.add(dtype)
     return time.perf_counter() - t0
@@ -467,9 +429,8 @@ class WarmDP:
             warm_up_kernels(model, grid.dtype)
 
     def __call__(self, inputs: HorizonInputs) -> Plan:
-        staged = stage_inputs(self.model, inputs)  # inputs itself without a tail
-        carried = self._carried(staged)
-        guide = None if carried is None else _battery_path(staged, carried)
+        carried = self._carried(inputs)
+        guide = None if carried is None else _battery_path(inputs, carried)
         plan = solve_dp(self.model, inputs, self.grid, guide)
         rejected = carried is not None and (
             plan.status is not SolveStatus.OPTIMAL or plan.objective > carried.objective + max(
@@ -499,30 +460,14 @@ class WarmDP:
                 self.grid.tube_half_width_wh / 2) or abs(
                 float(inputs.t_fr0_c) - float(last.t_fr_c[0])) > self.max_t_offset_c:
             return None
-        if m.tail is None:
-            u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
-            fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the cap
-        else:
-            u_fr, u_s, fast = _carried_tail(m.tail.start, last)
+        u_fr, u_s = np.append(last.u_fr[1:], 0.0), np.append(last.u_s[1:], 0.0)
         # served only where there is demand now (a forecast may have changed), so that J
         # counts no reward for a load that is not there
         u_s *= np.asarray(inputs.secondary_wh[:m.n]) > 0
+        fast = np.append(last.gamma[1:] > 1.0, False)  # where it charged past the normal cap
         gamma, t_fr, e_bat, ok = replay(self.grid.kernel)(m, inputs, u_fr, u_s, fast)
         if not ok.all():
             return None
         return Plan(u_fr=u_fr, u_s=u_s, gamma=gamma, t_fr_c=t_fr, e_bat_wh=e_bat,
                     objective=objective(m, u_s, gamma, t_fr, e_bat),
                     status=SolveStatus.OPTIMAL, gap=0.0)
-
-
-def _carried_tail(start: int, last: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A plan with a coarse tail one step on: its steps shift by one, the last of them takes
-    the first tail stage's decisions (its compressor share rounded to on or off), and the
-    tail stages keep theirs (each now starts a step later, 5/6 the same hour at hourly
-    stages)."""
-    u_fr = np.concatenate((last.u_fr[1:start], [float(last.u_fr[start] >= 0.5)],
-                           last.u_fr[start:]))
-    u_s = np.concatenate((last.u_s[1:start], [last.u_s[start]], last.u_s[start:]))
-    fast = np.concatenate((last.gamma[1:start] > 1.0, [last.gamma[start] > 1.0],
-                           last.gamma[start:] > 1.0))
-    return u_fr, u_s, fast
