@@ -1,10 +1,13 @@
 """REPRODUCTION.md's survival tables from ``hems survival``'s ``survival.json`` files.
 
-``gain``: where the MPC's advantage over the baseline is largest, by start month and by
-start hour (the mean resilience hours of ``by_month_hour``, each cell weighted by its
-starts). ``compare``: several studies of the same starts side by side (e.g. the DP's grid
-at 1x, 2x, 4x), the share of starts surviving each duration by each criterion.
+``sizes``: per size and controller its cost, resilience hours and the share of starts
+surviving each duration by each criterion. ``gain``: where the MPC's advantage over the
+baseline is largest, by start month and by start hour (the mean resilience hours of
+``by_month_hour``, each cell weighted by its starts). ``compare``: several studies of the
+same starts side by side (e.g. the DP's grid at 1x, 2x, 4x), as ``sizes`` for one size
+and controller.
 
+    python benchmarks/survival_tables.py sizes DIR/survival.json --hours 24,72,168
     python benchmarks/survival_tables.py gain DIR/survival.json --size A
     python benchmarks/survival_tables.py compare 1x=D1/survival.json 2x=D2/survival.json \
         --size A --controller mpc --hours 24,72,168
@@ -50,27 +53,46 @@ def gain(path: str, size: str) -> None:
               f"{table['gain_h'].idxmin()} ({table['gain_h'].min():+.1f} h)")
 
 
-def compare(labelled: list[str], size: str, controller: str, hours: list[int]) -> None:
-    """The shares surviving each of ``hours``, one row per labelled study."""
-    print("| study | starts | resilience h min / mean / max | "
+def _header(first: str, hours: list[int]) -> None:
+    print(f"| {first} | starts | resilience h min / mean / max | "
           + " | ".join(f"{h} h fridge / USDA / CDC" for h in hours) + " |")
     print("|---|---|---|" + "---|" * len(hours))
+
+
+def _row(label: str, data: dict[str, Any], size: str, controller: str,
+         hours: list[int]) -> None:
+    res = next(e for e in data["resilience"]
+               if e["size"] == size and e["controller"] == controller)
+    at = {c["duration_h"]: c for c in data["curves"]
+          if c["size"] == size and c["controller"] == controller}
+    shares = [" / ".join(f"{100 * at[h][k]:.1f} %" for k in CRITERIA) for h in hours]
+    print(f"| {label} | {res['n_starts']} | {res['resilience_h_min']:.1f} / "
+          f"{res['resilience_h_mean']:.1f} / {res['resilience_h_max']:.1f} | "
+          + " | ".join(shares) + " |")
+
+
+def sizes(path: str, hours: list[int]) -> None:
+    """One row per size and controller of one study."""
+    data = _load(path)
+    _header("size (cost), controller", hours)
+    for e in data["resilience"]:
+        _row(f"{e['size']} (${e['cost_usd']:.0f}), {e['controller']}", data, e["size"],
+             e["controller"], hours)
+
+
+def compare(labelled: list[str], size: str, controller: str, hours: list[int]) -> None:
+    """The shares surviving each of ``hours``, one row per labelled study."""
+    _header("study", hours)
     for item in labelled:
         label, _, path = item.partition("=")
-        data = _load(path)
-        res = next(e for e in data["resilience"]
-                   if e["size"] == size and e["controller"] == controller)
-        at = {c["duration_h"]: c for c in data["curves"]
-              if c["size"] == size and c["controller"] == controller}
-        shares = [" / ".join(f"{100 * at[h][k]:.1f} %" for k in CRITERIA) for h in hours]
-        print(f"| {label} | {res['n_starts']} | {res['resilience_h_min']:.1f} / "
-              f"{res['resilience_h_mean']:.1f} / {res['resilience_h_max']:.1f} | "
-              + " | ".join(shares) + " |")
+        _row(label, _load(path), size, controller, hours)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    z = sub.add_parser("sizes")
+    z.add_argument("path")
     g = sub.add_parser("gain")
     g.add_argument("path")
     g.add_argument("--size", default="A")
@@ -78,13 +100,17 @@ def main() -> None:
     c.add_argument("studies", nargs="+", help="LABEL=PATH/survival.json")
     c.add_argument("--size", default="A")
     c.add_argument("--controller", default="mpc")
-    c.add_argument("--hours", default="24,72,168")
+    for p in (z, c):
+        p.add_argument("--hours", default="24,72,168")
     args = parser.parse_args()
     if args.command == "gain":
         gain(args.path, args.size)
+        return
+    hours = [int(h) for h in args.hours.split(",")]
+    if args.command == "sizes":
+        sizes(args.path, hours)
     else:
-        compare(args.studies, args.size, args.controller,
-                [int(h) for h in args.hours.split(",")])
+        compare(args.studies, args.size, args.controller, hours)
 
 
 if __name__ == "__main__":
