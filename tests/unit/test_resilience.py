@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 from resilient_hems.cli import app
 from resilient_hems.cli.common import UserError
 from resilient_hems.cli.resilience import parse_range, parse_sizes
+from resilient_hems.config import ScenarioConfig
 from resilient_hems.studies import resilience as res
 from resilient_hems.studies import resilience_results as results
 from resilient_hems.studies.engine import StudyInterrupted, open_client
@@ -31,7 +32,15 @@ from resilient_hems.studies.resilience_results import (
     parse_target,
     size_table,
 )
-from resilient_hems.studies.store import WALL_CLOCK_COLUMNS, StudyLocked, TaskStore, arrow_table
+from resilient_hems.studies.scenario import resolve_scenario, run_scenario
+from resilient_hems.studies.store import (
+    NULLABLE_METRIC_TYPES,
+    WALL_CLOCK_COLUMNS,
+    StudyLocked,
+    TaskStore,
+    arrow_table,
+)
+from resilient_hems.studies.survival import OUTAGE_COLUMN_TYPES
 from resilient_hems.systems import PAPER_SIZES, System
 
 A, F = PAPER_SIZES["A"], PAPER_SIZES["F"]
@@ -401,6 +410,32 @@ def test_an_arrow_table_keeps_the_types_of_its_columns():
                         results.WINDOW_COLUMN_TYPES)
     assert table.schema.field("error").type == pa.string()
     assert table.schema.field("x").type == pa.float64()
+
+
+def test_a_part_whose_food_stayed_safe_reads_with_plain_pandas(tmp_path):
+    # one part per row: the first part's food-safety times are all None (nothing failed)
+    folder = tmp_path / "outages.parquet"
+    with TaskStore(folder, batch=1, flush_s=3600, column_types=OUTAGE_COLUMN_TYPES) as store:
+        store.add({"key": "a", "status": "ok", "food_unsafe_since_usda": None,
+                   "food_unsafe_since_cdc": None})
+        store.add({"key": "b", "status": "ok",
+                   "food_unsafe_since_usda": "2017-09-11T03:00:00-04:00",
+                   "food_unsafe_since_cdc": None})
+    assert len(list(folder.glob("part-*.parquet"))) == 2
+    rows = pd.read_parquet(folder).set_index("key")  # pyarrow's reader, not read_rows
+    assert rows.loc["b", "food_unsafe_since_usda"] == "2017-09-11T03:00:00-04:00"
+    assert pd.isna(rows.loc["a", "food_unsafe_since_usda"])
+
+
+def test_every_metric_a_run_can_leave_none_has_a_type_in_the_store():
+    # a safe MPC day and an unsafe baseline day: the metrics left None by either
+    day = ScenarioConfig().updated(simulation={"days": 1.0})
+    nones = set()
+    for controller in ("mpc", "baseline"):
+        metrics = run_scenario(resolve_scenario(day, controller)).metrics
+        nones |= {k for k, v in metrics.items() if v is None}
+    assert "food_unsafe_since_usda" in nones  # the MPC's day kept the food safe
+    assert nones <= set(NULLABLE_METRIC_TYPES)
 
 
 # -- a scheduler that cannot be used, a damaged store, an interrupt (issue 18) ----------------

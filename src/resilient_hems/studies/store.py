@@ -40,10 +40,22 @@ ROW_TYPES: dict[str, pa.DataType] = {
 (a part whose rows all passed would otherwise store the empty ``error`` column as type
 null); a study's labels and the run's metrics follow them."""
 
+NULLABLE_METRIC_TYPES: dict[str, pa.DataType] = {
+    "food_unsafe_since_usda": pa.string(), "food_unsafe_since_cdc": pa.string(),
+}
+"""The run's metrics (``metrics.run_metrics``) that are None in a run where nothing failed
+(``food_safety``: when the rule failed, ISO 8601). A part whose runs all kept the food safe
+would otherwise store them as type null, which pyarrow's dataset reader (plain
+``pandas.read_parquet`` of the folder) cannot cast to the string of another part. The other
+metrics always have a value, so the first row's type is the column's."""
+
+
 def study_row_types(labels: Mapping[str, pa.DataType]) -> dict[str, pa.DataType]:
     """The types of a study's rows: its ``labels`` (``key`` first), then :data:`ROW_TYPES`'
-    columns; the run's metrics take the types of their values."""
-    return {"key": pa.string(), **labels, **{c: t for c, t in ROW_TYPES.items() if c != "key"}}
+    columns and :data:`NULLABLE_METRIC_TYPES`; the other metrics take the types of their
+    values."""
+    return {"key": pa.string(), **labels, **{c: t for c, t in ROW_TYPES.items() if c != "key"},
+            **NULLABLE_METRIC_TYPES}
 
 
 DAMAGED_SUFFIX = ".damaged"
