@@ -1,10 +1,12 @@
 """Configuration: defaults are the paper's, TOML round-trips, bad fields are named."""
 
 import tomllib
+from pathlib import Path
 
 import pytest
 
 from resilient_hems.config import ConfigError, ScenarioConfig, load_config, parse_config, to_toml
+from resilient_hems.control.mpc.problem import controller_model
 
 
 def test_defaults_are_the_papers_values():
@@ -179,3 +181,21 @@ def test_config_show_states_every_range():
                for line in lines)
     assert any(line.startswith('path = ""') and "at most 4096 characters" in line
                for line in lines)
+
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_example_is_a_valid_configuration(path):
+    assert isinstance(load_config(path), ScenarioConfig)
+
+
+@pytest.mark.parametrize(("name", "steps", "zeta"),
+                         [("lookahead_36h.toml", 216, 150.0), ("lookahead_72h.toml", 432, 300.0)])
+def test_a_lookahead_example_plans_its_hours_with_zeta_scaled(name, steps, zeta):
+    # the comments of the files state these; PRIORITY's 100 scaled by N / 144
+    cfg = load_config(EXAMPLES / name)
+    model = controller_model(cfg)
+    assert cfg.controller.horizon_steps == steps and model.n == steps
+    assert model.weights.zeta == pytest.approx(zeta)
