@@ -14,8 +14,6 @@ from resilient_hems.config import load_config
 from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 from resilient_hems.systems import PAPER_SIZES
 
-STEPS_PER_DAY = 144
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -26,11 +24,12 @@ def main() -> None:
     args = parser.parse_args()
     base = load_config(args.config).updated(simulation={
         "days": args.days, "start": f"{args.start}T00:00:00-05:00"})
+    steps_per_day = round(86400 / base.simulation.step_s)
     for name in args.sizes.split(","):
         ts = run_scenario(resolve_scenario(PAPER_SIZES[name].apply(base), "mpc")).timeseries
-        day = [i // STEPS_PER_DAY for i in range(len(ts))]
+        day = [i // steps_per_day for i in range(len(ts))]
         served = ts["secondary_served_wh"].groupby(day).sum()
-        at_six = ts["e_bat_wh"].iloc[STEPS_PER_DAY // 4::STEPS_PER_DAY]
+        at_six = ts["e_bat_wh"].iloc[steps_per_day // 4::steps_per_day]
         print(f"{name}: secondary served by day [Wh] {served.round(0).tolist()}; battery at "
               f"06:00 [Wh] {at_six.round(0).tolist()}; lowest {ts['e_bat_wh'].min():.0f}")
 

@@ -16,12 +16,12 @@ import numpy as np
 
 from resilient_hems.config import ScenarioConfig
 from resilient_hems.control.mpc.dp import WarmDP
-from resilient_hems.control.mpc.problem import HorizonInputs, controller_model
+from resilient_hems.control.mpc.problem import controller_model
 from resilient_hems.exogenous import build_exogenous
+from resilient_hems.studies.bench.sampling import horizon_at
 from resilient_hems.studies.scenario import resolve_scenario, run_scenario
 from resilient_hems.systems import PAPER_SIZES
-
-YEAR = "gainesville_2017_15min.csv.gz"
+from resilient_hems.weather.reading import BUNDLED_YEAR
 
 
 def main() -> None:
@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--start", default="2017-07-01", help="local midnight of this day")
     parser.add_argument("--sizes", default="A,D")
     args = parser.parse_args()
-    base = ScenarioConfig().updated(weather={"path": YEAR}, simulation={
+    base = ScenarioConfig().updated(weather={"path": BUNDLED_YEAR}, simulation={
         "days": 1.0, "start": f"{args.start}T00:00:00-05:00"})
     for name in args.sizes.split(","):
         cfg = PAPER_SIZES[name].apply(base)
@@ -41,9 +41,7 @@ def main() -> None:
         cells, passes, rejected = [], [], 0.0
         t0 = time.thread_time()
         for k in range(len(ts)):
-            plan = dp(HorizonInputs(ts["t_fr_c"].iloc[k], ts["e_bat_wh"].iloc[k],
-                                    exo.pv_wh[k:k + n], exo.t_house_c[k:k + n],
-                                    exo.secondary_wh[k:k + n]))
+            plan = dp(horizon_at(exo, ts, k, n))
             cells.append(plan.info["n_states"])
             passes.append(plan.info["n_passes"])
             rejected += plan.info.get("warm_rejected", 0.0)
